@@ -1,0 +1,1 @@
+"""Labeling service (FastAPI + SQLAlchemy). Never imports `agent`, torch or MuJoCo."""
