@@ -59,7 +59,9 @@ pip=("$VENV/bin/python" -m pip --disable-pip-version-check -q)
 # stops pip from pulling the multi-GB CUDA build for the project's torch requirement.
 if ! "$VENV/bin/python" -c "import torch, sys; sys.exit(torch.__version__.split('+')[0] != '2.13.0')" 2>/dev/null; then
     log "installing PyTorch 2.13.0 (CPU build)"
-    "${pip[@]}" install "torch==2.13.0"
+    # TORCH_INDEX_URL: where no local CPU wheel is set up (e.g. a Docker build), point this at
+    # PyTorch's CPU wheel index.
+    "${pip[@]}" install "torch==2.13.0" ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"}
 fi
 log "installing the project and its test extras"
 "${pip[@]}" install -e ".[test]"
