@@ -18,12 +18,11 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import numpy as np  # noqa: E402
 
-from agent.envs import PAPER_TASKS, make_env  # noqa: E402
-from agent.envs.experts import expert_policy, random_policy  # noqa: E402
-from agent.envs.rollout import run_episode  # noqa: E402
-from agent.render import RenderConfig, encode_clip, make_renderer  # noqa: E402
+from agent.envs import PAPER_TASKS, make_env
+from agent.envs.experts import expert_policy, random_policy
+from agent.envs.rollout import run_episode
+from agent.render import RenderConfig, encode_clip, make_renderer
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "benchmarks.md"
@@ -87,7 +86,8 @@ def main() -> None:
         f"clips of {SEGMENT} frames at {default.width}x{default.height}, {default.fps} fps, "
         f"quality '{default.quality}', {default.codec}; medians of {args.repeats} repeats.",
         "",
-        "| task | camera | env steps/s | render fps | encode ms | clip s | pair s | snapshot B/env step |",
+        "| task | camera | env steps/s | render fps | encode ms | clip s | pair s "
+        "| snapshot B/env step |",
         "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     with tempfile.TemporaryDirectory() as tmp:

@@ -13,13 +13,13 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import numpy as np  # noqa: E402
-from PIL import Image, ImageDraw  # noqa: E402
+import numpy as np
+from PIL import Image, ImageDraw
 
-from agent.envs import PAPER_TASKS, make_env  # noqa: E402
-from agent.envs.experts import expert_policy  # noqa: E402
-from agent.envs.rollout import run_episode  # noqa: E402
-from agent.render import RenderConfig, make_renderer  # noqa: E402
+from agent.envs import PAPER_TASKS, make_env
+from agent.envs.experts import expert_policy
+from agent.envs.rollout import run_episode
+from agent.render import RenderConfig, make_renderer
 
 STEPS = [0, 30, 60, 100, 150]
 OUT = Path(__file__).resolve().parents[1] / "docs" / "img" / "cameras.jpg"
