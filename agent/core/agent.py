@@ -1,0 +1,292 @@
+"""The UBP2 agent: acting (optimistic planning, or the policy once the budget is spent),
+the joint world-model update, reward learning from labelled pairs and query selection.
+
+Knows nothing about HTTP, files or the command line.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from agent.core.bonus import Betas, BonusTuner
+from agent.core.buffer import ReplayBuffer
+from agent.core.config import AgentConfig
+from agent.core.planner import OptimisticMPPI, autocast
+from agent.core.queries import select_queries
+from agent.core.reward_learning import LabelledPairs, bradley_terry_loss
+from agent.core.world_model import WorldModel
+from agent.preferences import QueryPair, Segment
+
+
+class RunningScale:
+    """Running 5–95 percentile range of Q, to make the policy loss scale-free (TD-MPC2)."""
+
+    def __init__(self, tau: float = 0.01) -> None:
+        self.value = 1.0
+        self.tau = tau
+        self.initialised = False
+
+    def update(self, q: torch.Tensor) -> None:
+        q = q.detach().float().flatten()
+        spread = (torch.quantile(q, 0.95) - torch.quantile(q, 0.05)).item()
+        spread = max(spread, 1.0)
+        self.value = spread if not self.initialised else self.value + self.tau * (spread - self.value)
+        self.initialised = True
+
+
+class UBP2Agent:
+    def __init__(self, obs_dim: int, action_dim: int, config: AgentConfig) -> None:
+        self.config = config
+        self.action_dim = action_dim
+        seed = config.run.seed
+        torch.manual_seed(seed)
+        self.rng = np.random.default_rng(seed)
+        self.model = WorldModel(obs_dim, action_dim, config.model)
+        groups = self.model.parameter_groups()
+        self.optim = torch.optim.Adam(groups["model"], lr=config.optim.lr)
+        self.pi_optim = torch.optim.Adam(groups["policy"], lr=config.optim.lr, eps=1e-5)
+        self.planner = OptimisticMPPI(
+            self.model, config.planner, config.optim.discount, config.model.bf16
+        )
+        self.tuner = BonusTuner(config.bonus)
+        self.labels = LabelledPairs(config.model.reward_members, seed + 1)
+        self.q_scale = RunningScale()
+        self.last_betas = self.tuner.betas()
+
+    # --- acting -------------------------------------------------------------------------
+    def plan(self, obs: np.ndarray, explore: bool = True) -> np.ndarray:
+        """Optimistic MPC action; also feeds the β tuner when exploring."""
+        self.last_betas = self.tuner.betas()
+        action, stats = self.planner.plan(obs, self.last_betas, explore=explore)
+        if explore:
+            self.tuner.observe(stats)
+        return action
+
+    @torch.no_grad()
+    def policy_action(self, obs: np.ndarray, explore: bool = True) -> np.ndarray:
+        with autocast(self.config.model.bf16):
+            z = self.model.encode(torch.as_tensor(obs, dtype=torch.float32)[None])
+            action = self.model.pi(z, deterministic=not explore)[0][0]
+        return action.float().numpy().astype(np.float64)
+
+    def start_episode(self) -> None:
+        self.planner.reset()
+
+    # --- learning -----------------------------------------------------------------------
+    def _segment_member_returns(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Segments obs (M, T, D), actions (M, T, A) -> member returns (K_r, M)."""
+        m, t, _ = obs.shape
+        z = self.model.encode(obs.reshape(m * t, -1))
+        rewards = self.model.reward(z, actions.reshape(m * t, -1)).float()  # (K_r, M*T)
+        return rewards.view(-1, m, t).sum(dim=-1)
+
+    def _pair_loss(self, buffer: ReplayBuffer, idx: np.ndarray, detach_latent: bool) -> tuple[torch.Tensor, float]:
+        first, second, targets, counts = self.labels.arrays()
+        length = self.labels.length
+        starts = np.concatenate([first[idx], second[idx]])
+        obs, actions = buffer.segment_arrays(starts, length)
+        obs_t, act_t = torch.as_tensor(obs), torch.as_tensor(actions)
+        m = len(idx)
+        if detach_latent:
+            with torch.no_grad():
+                z = self.model.encode(obs_t.reshape(2 * m * length, -1))
+            rewards = self.model.reward(z, act_t.reshape(2 * m * length, -1)).float()
+            returns = rewards.view(-1, 2 * m, length).sum(-1)
+        else:
+            returns = self._segment_member_returns(obs_t, act_t)
+        target = torch.as_tensor(targets[idx])
+        loss = bradley_terry_loss(returns[:, :m], returns[:, m:], target, torch.as_tensor(counts[:, idx]))
+        predicted_second = (returns[:, m:] > returns[:, :m]).float()
+        decided = target != 0.5
+        accuracy = (
+            (predicted_second[:, decided] == target[decided]).float().mean().item() if decided.any() else 1.0
+        )
+        return loss, accuracy
+
+    def update(self, buffer: ReplayBuffer) -> dict[str, float]:
+        """One joint update of the world model and one of the policy. Returns detached metrics."""
+        c, o = self.config, self.config.optim
+        horizon = c.planner.horizon
+        obs_np, act_np = buffer.sample_sequences(o.batch_size, horizon, self.rng)
+        obs, actions = torch.as_tensor(obs_np), torch.as_tensor(act_np)
+        model = self.model
+        with autocast(c.model.bf16):
+            with torch.no_grad():
+                next_z = model.encode(obs[1:].reshape(-1, obs.shape[-1])).view(horizon, o.batch_size, -1)
+            z0 = model.encode(obs[0])
+            members = z0.expand(c.model.dynamics_members, *z0.shape)
+            consistency = torch.zeros(())
+            rolled = [z0]
+            for t in range(horizon):
+                members = model.next(members, actions[t])
+                consistency = consistency + o.consistency_rho**t * F.mse_loss(
+                    members.float(), next_z[t].float().expand_as(members)
+                )
+                rolled.append(members.mean(0))
+            zs = torch.stack(rolled)  # (H + 1, B, L)
+            with torch.no_grad():
+                encoded = torch.cat([z0.detach()[None], next_z[:-1]])  # (H, B, L)
+                flat_a = actions.reshape(-1, actions.shape[-1])
+                reward = model.reward(encoded.reshape(-1, encoded.shape[-1]), flat_a).float().mean(0)
+                flat_next = next_z.reshape(-1, next_z.shape[-1])
+                next_q = model.Q(flat_next, model.pi(flat_next)[0], target=True).float()
+                pick = torch.randperm(next_q.shape[0])[:2]
+                td_target = reward + o.discount * next_q[pick].min(0).values  # (H * B,)
+            q = model.Q(zs[:-1].reshape(-1, zs.shape[-1]), flat_a).float()  # (K_q, H * B)
+            weights = (o.consistency_rho ** torch.arange(horizon, dtype=torch.float32)).repeat_interleave(o.batch_size)
+            value_loss = ((q - td_target).square() * weights).mean()
+            total = o.consistency_coef * consistency + o.value_coef * value_loss
+            reward_loss, reward_acc = torch.zeros(()), float("nan")
+            if len(self.labels):
+                idx = self.rng.integers(len(self.labels), size=min(o.pair_batch, len(self.labels)))
+                reward_loss, reward_acc = self._pair_loss(buffer, idx, detach_latent=False)
+                total = total + o.reward_coef * reward_loss
+        self.optim.zero_grad(set_to_none=True)
+        total.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.optim.param_groups[0]["params"], o.grad_clip)
+        self.optim.step()
+        pi_loss, entropy = self._update_policy(zs.detach(), horizon)
+        model.update_targets(o.tau)
+        return {
+            "consistency_loss": consistency.item(),
+            "value_loss": value_loss.item(),
+            "reward_loss": reward_loss.item(),
+            "reward_train_accuracy": reward_acc,
+            "pi_loss": pi_loss,
+            "pi_entropy": entropy,
+            "grad_norm": float(grad_norm),
+        }
+
+    def _update_policy(self, zs: torch.Tensor, horizon: int) -> tuple[float, float]:
+        o = self.config.optim
+        flat = zs.reshape(-1, zs.shape[-1])
+        with autocast(self.config.model.bf16):
+            action, log_prob, _ = self.model.pi(flat)
+            q = self.model.Q(flat, action).float()
+        pick = torch.randperm(q.shape[0])[:2]
+        q = q[pick].mean(0)
+        self.q_scale.update(q)
+        weights = (o.consistency_rho ** torch.arange(horizon + 1, dtype=torch.float32)).repeat_interleave(zs.shape[1])
+        loss = ((o.entropy_coef * log_prob.float() - q / self.q_scale.value) * weights).mean()
+        self.pi_optim.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.pi_optim.param_groups[0]["params"], o.grad_clip)
+        self.pi_optim.step()
+        for p in self.model.parameter_groups()["model"]:
+            p.grad = None  # Q received gradients through the policy loss; they are not used
+        return loss.item(), -log_prob.float().mean().item()
+
+    def train_reward(self, buffer: ReplayBuffer) -> dict[str, float]:
+        """Fit the reward ensemble to all labels until 97% accuracy or `reward_epochs` passes.
+
+        With `reward_trains_encoder` the encoder learns from the labels too (the joint update
+        keeps it consistent with the dynamics afterwards); otherwise only the reward heads move.
+        """
+        o = self.config.optim
+        n = len(self.labels)
+        if n == 0:
+            return {"reward_epochs": 0, "reward_train_accuracy": float("nan")}
+        params = list(self.model._reward.parameters())
+        if o.reward_trains_encoder:
+            params += list(self.model._encoder.parameters())
+        optim = torch.optim.Adam(params, lr=o.lr)
+        accuracy, epoch = 0.0, 0
+        for epoch in range(1, o.reward_epochs + 1):
+            order = self.rng.permutation(n)
+            correct = []
+            for begin in range(0, n, 64):
+                idx = order[begin : begin + 64]
+                with autocast(self.config.model.bf16):
+                    loss, acc = self._pair_loss(buffer, idx, detach_latent=not o.reward_trains_encoder)
+                optim.zero_grad(set_to_none=True)
+                loss.backward()
+                optim.step()
+                correct.append(acc * len(idx))
+            accuracy = sum(correct) / n
+            if accuracy > 0.97:
+                break
+        return {"reward_epochs": epoch, "reward_train_accuracy": accuracy}
+
+    @torch.no_grad()
+    def segment_returns(self, buffer: ReplayBuffer, starts: np.ndarray, length: int) -> torch.Tensor:
+        """Predicted return of each member for segments at `starts`: (K_r, M)."""
+        out = []
+        for begin in range(0, len(starts), 512):
+            obs, actions = buffer.segment_arrays(starts[begin : begin + 512], length)
+            with autocast(self.config.model.bf16):
+                out.append(self._segment_member_returns(torch.as_tensor(obs), torch.as_tensor(actions)))
+        return torch.cat(out, dim=1) if out else torch.zeros(self.config.model.reward_members, 0)
+
+    def select_queries(self, buffer: ReplayBuffer, count: int, first_query_id: int) -> list[QueryPair]:
+        """Draw candidate pairs from the whole buffer and keep the global top `count`."""
+        q = self.config.query
+        length = q.segment_length
+        candidates = count * q.candidates_per_query
+        starts = buffer.sample_segments(2 * candidates, length, self.rng)
+        first, second = starts[:candidates], starts[candidates:]
+        returns = self.segment_returns(buffer, starts, length)
+        r0, r1 = returns[:, :candidates], returns[:, candidates:]
+        chosen, scores = select_queries(q.method, r0, r1, count, self.rng, q.promise_weight)
+        spread = torch.sigmoid(r1 - r0).std(dim=0).numpy()
+        return [
+            QueryPair(
+                query_id=first_query_id + j,
+                first=Segment(int(first[i]), length),
+                second=Segment(int(second[i]), length),
+                score=float(scores[i]),
+                uncertainty=float(spread[i]),
+            )
+            for j, i in enumerate(chosen)
+        ]
+
+    @torch.no_grad()
+    def reward_accuracy(self, buffer: ReplayBuffer, first: np.ndarray, second: np.ndarray, length: int) -> float:
+        """Agreement of the ensemble-mean reward with the true reward on pairs (ties excluded)."""
+        if len(first) == 0:
+            return float("nan")
+        predicted = self.segment_returns(buffer, np.concatenate([first, second]), length).mean(0).numpy()
+        true = buffer.oracle_segment_returns(np.concatenate([first, second]), length)
+        m = len(first)
+        true_diff, pred_diff = true[m:] - true[:m], predicted[m:] - predicted[:m]
+        decided = np.abs(true_diff) > 1e-6
+        if not decided.any():
+            return float("nan")
+        return float(np.mean(np.sign(true_diff[decided]) == np.sign(pred_diff[decided])))
+
+    # --- checkpoints --------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {
+            "model": self.model.state_dict(),
+            "optim": self.optim.state_dict(),
+            "pi_optim": self.pi_optim.state_dict(),
+            "tuner": self.tuner.state_dict(),
+            "labels": self.labels.state_dict(),
+            "q_scale": (self.q_scale.value, self.q_scale.initialised),
+            "rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.model.load_state_dict(state["model"])
+        self.optim.load_state_dict(state["optim"])
+        self.pi_optim.load_state_dict(state["pi_optim"])
+        self.tuner.load_state_dict(state["tuner"])
+        self.labels.load_state_dict(state["labels"])
+        self.q_scale.value, self.q_scale.initialised = state["q_scale"]
+        self.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+
+    @property
+    def betas(self) -> Betas:
+        return self.last_betas
+
+
+def timed(fn, *args, **kwargs):
+    """Call fn and return (result, milliseconds)."""
+    start = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return out, (time.perf_counter() - start) * 1000.0

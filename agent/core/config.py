@@ -1,0 +1,224 @@
+"""Every setting of the UBP2 agent, one frozen dataclass per component, a docstring per field.
+
+Step units are named in each field: *agent steps* are decisions, *environment steps* are
+simulator steps (agent steps × action repeat). CPU defaults were chosen from measurements
+(docs/benchmarks.md): SiLU instead of Mish, latent 64 and MLP 256, bf16 autocast.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any, Literal
+
+from agent.errors import ConfigError, unknown_choice
+
+QueryMethod = Literal["optimistic", "uniform", "disagreement", "entropy"]
+QUERY_METHODS: tuple[str, ...] = ("optimistic", "uniform", "disagreement", "entropy")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    latent_dim: int = 64
+    """Size of the latent state z = h(s)."""
+    hidden_dim: int = 256
+    """Width of every MLP."""
+    layers: int = 2
+    """Hidden layers per MLP."""
+    activation: str = "silu"
+    """silu, mish, relu or elu. Mish is about 9x slower than SiLU on CPU."""
+    simnorm_group: int = 8
+    """Group size of the simplicial normalisation of latents (TD-MPC2)."""
+    dynamics_members: int = 3
+    """K_d: members of the latent dynamics ensemble."""
+    reward_members: int = 5
+    """K_r: members of the reward ensemble."""
+    value_members: int = 5
+    """K_q: members of the Q ensemble (each with a target copy)."""
+    bf16: bool = True
+    """Run forward passes under bfloat16 autocast (AMX on this CPU); weights stay fp32."""
+    policy_log_std_min: float = -5.0
+    policy_log_std_max: float = 1.0
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    horizon: int = 3
+    """Imagined agent steps per candidate trajectory."""
+    iterations: int = 6
+    """MPPI refinement iterations per planning step."""
+    samples: int = 256
+    """Candidate action sequences sampled from the MPPI Gaussian per iteration."""
+    policy_trajectories: int = 24
+    """Candidates drawn from the policy prior, added to the samples."""
+    elites: int = 64
+    """Best candidates that update the MPPI mean and std."""
+    temperature: float = 0.5
+    """Softmax temperature of the elite weights (on the score J)."""
+    min_std: float = 0.05
+    max_std: float = 2.0
+
+
+@dataclass(frozen=True)
+class BonusConfig:
+    mode: Literal["auto", "fixed"] = "auto"
+    """'auto': β tuned online (docs/algorithm.md); 'fixed': β as given below."""
+    beta_r: float = 0.0
+    """Fixed β_r (reward uncertainty: Jensen–Rényi divergence), used when mode='fixed'."""
+    beta_d: float = 0.0
+    """Fixed β_d (dynamics-ensemble disagreement), used when mode='fixed'."""
+    beta_v: float = 0.0
+    """Fixed β_v (value-ensemble disagreement), used when mode='fixed'."""
+    strength_r: float = 1.0
+    """ρ_r: in 'auto' mode, reward bonus at peak uncertainty as a fraction of the return spread."""
+    strength_d: float = 1.0
+    """ρ_d: the same for the dynamics bonus."""
+    strength_v: float = 1.0
+    """ρ_v: the same for the value bonus."""
+    use_reward_bonus: bool = True
+    use_dynamics_bonus: bool = True
+    use_value_bonus: bool = True
+    beta_max: float = 100.0
+    """Upper bound on every β."""
+    ema: float = 0.05
+    """Rate of the running averages the tuner keeps."""
+    peak_decay: float = 0.999
+    """Per-planning-step decay of the running peak uncertainty."""
+
+
+@dataclass(frozen=True)
+class QueryConfig:
+    method: QueryMethod = "optimistic"
+    """How pairs are chosen: optimistic (UBP2), uniform, disagreement or entropy."""
+    budget: int = 500
+    """Total preference queries (answered pairs, skips included) over the whole run."""
+    segment_length: int = 25
+    """Agent steps per segment (25 agent steps × action repeat 2 = 50 environment steps)."""
+    queries_per_round: int = 50
+    first_round_env_step: int = 4000
+    """Environment step of the first query round (after random exploration)."""
+    round_every_env_steps: int = 5000
+    """Environment steps between query rounds."""
+    candidates_per_query: int = 10
+    """Candidate pairs drawn from the whole buffer per query asked (B-Pref uses 10)."""
+    promise_weight: float = 0.5
+    """κ in the optimistic score: weight of the predicted return of the better segment."""
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    lr: float = 3e-4
+    batch_size: int = 256
+    """Transition sequences per update."""
+    discount: float = 0.98
+    """γ, per agent step."""
+    consistency_rho: float = 0.5
+    """ρ: weight decay over the latent rollout in the consistency loss."""
+    consistency_coef: float = 20.0
+    value_coef: float = 0.1
+    reward_coef: float = 1.0
+    entropy_coef: float = 1e-4
+    tau: float = 0.01
+    """Polyak rate of the target Q ensemble."""
+    grad_clip: float = 20.0
+    pair_batch: int = 64
+    """Labelled pairs per joint update."""
+    reward_epochs: int = 100
+    """Passes over the labelled pairs after each round of new labels (stops early at 97%)."""
+    reward_trains_encoder: bool = True
+    """Let those passes update the encoder as well as the reward heads."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    task: str = "door-close-v3"
+    seed: int = 0
+    env_steps: int = 100_000
+    """Length of the run in environment steps."""
+    action_repeat: int = 2
+    seed_env_steps: int = 4000
+    """Environment steps of uniform random actions before planning starts."""
+    updates_per_agent_step: int = 1
+    eval_every_env_steps: int = 10_000
+    eval_episodes: int = 3
+    checkpoint_every_env_steps: int = 10_000
+    accuracy_pairs: int = 500
+    """Held-out random pairs (never shown to the teacher) scoring reward_accuracy."""
+    teacher: str = "oracle"
+    threads: int = 2
+    """torch intra-op threads."""
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    method: str = "ubp2"
+    run: RunConfig = field(default_factory=RunConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    bonus: BonusConfig = field(default_factory=BonusConfig)
+    query: QueryConfig = field(default_factory=QueryConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(data: dict[str, Any]) -> AgentConfig:
+        return AgentConfig(
+            method=data["method"],
+            run=RunConfig(**data["run"]),
+            model=ModelConfig(**data["model"]),
+            planner=PlannerConfig(**data["planner"]),
+            bonus=BonusConfig(**data["bonus"]),
+            query=QueryConfig(**data["query"]),
+            optim=OptimConfig(**data["optim"]),
+        )
+
+    def validate(self) -> AgentConfig:
+        if self.query.method not in QUERY_METHODS:
+            raise unknown_choice("query method", self.query.method, QUERY_METHODS)
+        if self.planner.elites > self.planner.samples + self.planner.policy_trajectories:
+            raise ConfigError("planner elites must not exceed samples + policy trajectories")
+        if self.query.budget < 0:
+            raise ConfigError("budget must be >= 0")
+        return self
+
+
+def _fixed_zero(bonus: BonusConfig) -> BonusConfig:
+    return replace(bonus, mode="fixed", beta_r=0.0, beta_d=0.0, beta_v=0.0)
+
+
+METHOD_PRESETS: dict[str, str] = {
+    "ubp2": "UBP2: optimistic planning with auto-tuned bonuses and optimistic queries",
+    "mbp": "MBP: the same agent with every β = 0 and disagreement queries",
+    "no-reward-bonus": "UBP2 without the reward-uncertainty bonus (β_r = 0)",
+    "no-dynamics-bonus": "UBP2 without the dynamics-uncertainty bonus (β_d = 0)",
+    "no-value-bonus": "UBP2 without the value-uncertainty bonus (β_v = 0)",
+    "queries-uniform": "UBP2 planning, uniform query selection",
+    "queries-disagreement": "UBP2 planning, disagreement query selection",
+    "queries-entropy": "UBP2 planning, entropy query selection",
+    "fixed-beta": "UBP2 with fixed β_r = β_d = β_v = 1",
+    "horizon-1": "UBP2 with planning horizon 1",
+    "horizon-5": "UBP2 with planning horizon 5",
+}
+
+
+def apply_method(config: AgentConfig, method: str) -> AgentConfig:
+    """Config for a named method or ablation (`METHOD_PRESETS`), on top of `config`."""
+    if method not in METHOD_PRESETS:
+        raise unknown_choice("method", method, METHOD_PRESETS)
+    bonus, query, planner = config.bonus, config.query, config.planner
+    if method == "mbp":
+        bonus, query = _fixed_zero(bonus), replace(query, method="disagreement")
+    elif method == "no-reward-bonus":
+        bonus = replace(bonus, use_reward_bonus=False)
+    elif method == "no-dynamics-bonus":
+        bonus = replace(bonus, use_dynamics_bonus=False)
+    elif method == "no-value-bonus":
+        bonus = replace(bonus, use_value_bonus=False)
+    elif method.startswith("queries-"):
+        query = replace(query, method=method.removeprefix("queries-"))
+    elif method == "fixed-beta":
+        bonus = replace(bonus, mode="fixed", beta_r=1.0, beta_d=1.0, beta_v=1.0)
+    elif method.startswith("horizon-"):
+        planner = replace(planner, horizon=int(method.removeprefix("horizon-")))
+    return replace(config, method=method, bonus=bonus, query=query, planner=planner).validate()

@@ -1,0 +1,127 @@
+"""Optimistic MPPI over the learned latent model (TD-MPC2's planner with UBP2's score).
+
+    J(τ) = Σ_{t<H} γ^t [ r̄(z_t, a_t) + β_r u_r,t + β_d u_d,t ] + γ^H [ V̄(z_H) + β_v u_v ]
+
+Imagined latents follow the mean of the dynamics members; u_d is their spread at each step.
+u_r,t is the Jensen–Rényi divergence of the members' preference for the candidate's discounted
+return up to step t over the population-mean candidate (agent/core/uncertainty.py).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from agent.core.bonus import Betas, PlanStatistics
+from agent.core.config import PlannerConfig
+from agent.core.uncertainty import dynamics_disagreement, reward_uncertainty, value_disagreement
+from agent.core.world_model import WorldModel
+
+
+@dataclass(frozen=True)
+class TrajectoryScores:
+    """Per candidate (N,): the score J and its parts."""
+
+    total: torch.Tensor
+    predicted_return: torch.Tensor
+    bonus_r: torch.Tensor
+    bonus_d: torch.Tensor
+    bonus_v: torch.Tensor
+
+
+def autocast(enabled: bool):
+    return torch.autocast("cpu", dtype=torch.bfloat16) if enabled else contextlib.nullcontext()
+
+
+class OptimisticMPPI:
+    def __init__(
+        self, model: WorldModel, config: PlannerConfig, discount: float, bf16: bool
+    ) -> None:
+        self.model = model
+        self.config = config
+        self.discount = discount
+        self.bf16 = bf16
+        self._previous_mean: torch.Tensor | None = None
+
+    def reset(self) -> None:
+        """Forget the warm start (call at the start of an episode)."""
+        self._previous_mean = None
+
+    def score(self, z: torch.Tensor, actions: torch.Tensor, betas: Betas) -> TrajectoryScores:
+        """Score candidates. z (N, L) start latents, actions (H, N, A) -> TrajectoryScores."""
+        model, gamma = self.model, self.discount
+        horizon, n, _ = actions.shape
+        assert z.shape[0] == n, (z.shape, actions.shape)
+        predicted = torch.zeros(n)
+        bonus_r = torch.zeros(n)
+        bonus_d = torch.zeros(n)
+        member_returns = None
+        discount = 1.0
+        for t in range(horizon):
+            rewards = model.reward(z, actions[t]).float()  # (K_r, N)
+            member_returns = discount * rewards + (
+                0.0 if member_returns is None else member_returns
+            )
+            next_latents = model.next(z, actions[t])  # (K_d, N, L)
+            predicted += discount * rewards.mean(0)
+            bonus_r += discount * reward_uncertainty(member_returns)
+            if next_latents.shape[0] > 1:
+                bonus_d += discount * dynamics_disagreement(next_latents.float())
+            z = next_latents.mean(0)
+            discount *= gamma
+        values = model.Q(z, model.pi(z)[0]).float()  # (K_q, N)
+        predicted += discount * values.mean(0)
+        bonus_v = discount * value_disagreement(values)
+        total = predicted + betas.r * bonus_r + betas.d * bonus_d + betas.v * bonus_v
+        return TrajectoryScores(total, predicted, bonus_r, bonus_d, bonus_v)
+
+    @torch.no_grad()
+    def plan(
+        self, obs: np.ndarray, betas: Betas, explore: bool = True
+    ) -> tuple[np.ndarray, PlanStatistics]:
+        """One MPC step: refine the action-sequence distribution, return its first action."""
+        c, model = self.config, self.model
+        horizon, action_dim = c.horizon, model.action_dim
+        with autocast(self.bf16):
+            z0 = model.encode(torch.as_tensor(obs, dtype=torch.float32)[None])
+            n_pi, n = c.policy_trajectories, c.samples + c.policy_trajectories
+            actions = torch.empty(horizon, n, action_dim)
+            if n_pi > 0:
+                z = z0.expand(n_pi, -1)
+                for t in range(horizon):
+                    actions[t, :n_pi] = model.pi(z)[0].float()
+                    if t < horizon - 1:
+                        z = model.next(z, actions[t, :n_pi]).mean(0)
+            mean = torch.zeros(horizon, action_dim)
+            if self._previous_mean is not None:
+                mean[:-1] = self._previous_mean[1:]
+            std = torch.full((horizon, action_dim), c.max_std)
+            z_all = z0.expand(n, -1)
+            for _ in range(c.iterations):
+                noise = torch.randn(horizon, n - n_pi, action_dim)
+                actions[:, n_pi:] = (mean[:, None] + std[:, None] * noise).clamp(-1.0, 1.0)
+                scores = self.score(z_all, actions, betas)
+                elite_values, elite_idx = torch.topk(scores.total, c.elites)
+                elite_actions = actions[:, elite_idx]
+                weights = torch.exp(c.temperature * (elite_values - elite_values.max()))
+                weights = weights / weights.sum()
+                mean = (weights[None, :, None] * elite_actions).sum(1)
+                spread = (weights[None, :, None] * (elite_actions - mean[:, None]).square()).sum(1)
+                std = spread.sqrt().clamp(c.min_std, c.max_std)
+            choice = torch.multinomial(weights, 1).item()
+            action = elite_actions[0, choice]
+            if explore:
+                action = (action + std[0] * torch.randn(action_dim)).clamp(-1.0, 1.0)
+            policy_std = model.pi(z0)[2].float().mean().item()
+        self._previous_mean = mean
+        stats = PlanStatistics(
+            return_spread=scores.predicted_return.std().item(),
+            bonus_r=scores.bonus_r.mean().item(),
+            bonus_d=scores.bonus_d.mean().item(),
+            bonus_v=scores.bonus_v.mean().item(),
+            policy_std=policy_std,
+        )
+        return action.numpy().astype(np.float64), stats

@@ -1,0 +1,94 @@
+"""Reward learning from preferences: labelled pairs with per-member bootstraps, the BT loss."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from agent.preferences import Answer, QueryPair
+
+
+def bradley_terry_loss(
+    first_returns: torch.Tensor,
+    second_returns: torch.Tensor,
+    targets: torch.Tensor,
+    weights: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Cross-entropy of P(σ¹ ≻ σ⁰) = sigmoid(R¹ − R⁰) against targets (1 = σ¹, 0 = σ⁰, ½ tie).
+
+    Returns (K, B) per member, targets (B,), weights (K, B) bootstrap counts (None = all 1).
+    The loss is the weighted mean over pairs, summed over members (each member its own fit).
+    """
+    logits = second_returns - first_returns
+    losses = F.binary_cross_entropy_with_logits(logits, targets.expand_as(logits), reduction="none")
+    if weights is None:
+        return losses.mean(dim=1).sum()
+    return ((losses * weights).sum(dim=1) / weights.sum(dim=1).clamp_min(1.0)).sum()
+
+
+class LabelledPairs:
+    """Every answered, non-skipped query, with an online Poisson(1) bootstrap per member."""
+
+    def __init__(self, members: int, seed: int) -> None:
+        self.members = members
+        self._rng = np.random.default_rng(seed)
+        self.first: list[int] = []
+        self.second: list[int] = []
+        self.targets: list[float] = []
+        self.counts: list[np.ndarray] = []
+        self.query_ids: list[int] = []
+        self.length = 0
+
+    def __len__(self) -> int:
+        return len(self.targets)
+
+    def add(self, pair: QueryPair, answer: Answer) -> bool:
+        """Keep the answer if it carries a target; return whether it did."""
+        target = answer.choice.target
+        if target is None:
+            return False
+        if self.length and pair.first.length != self.length:
+            raise ValueError("all labelled segments must have one length")
+        self.length = pair.first.length
+        self.first.append(pair.first.start)
+        self.second.append(pair.second.start)
+        self.targets.append(target)
+        # Each member sees each pair a Poisson(1) number of times (an online bootstrap); at
+        # least one member sees every pair so no label is wasted.
+        counts = self._rng.poisson(1.0, size=self.members).astype(np.float32)
+        if counts.sum() == 0:
+            counts[self._rng.integers(self.members)] = 1.0
+        self.counts.append(counts)
+        self.query_ids.append(answer.query_id)
+        return True
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """first starts (M,), second starts (M,), targets (M,), bootstrap counts (K, M)."""
+        return (
+            np.asarray(self.first, np.int64),
+            np.asarray(self.second, np.int64),
+            np.asarray(self.targets, np.float32),
+            np.stack(self.counts, axis=1)
+            if self.counts
+            else np.zeros((self.members, 0), np.float32),
+        )
+
+    def state_dict(self) -> dict:
+        return {
+            "first": list(self.first),
+            "second": list(self.second),
+            "targets": list(self.targets),
+            "counts": [c.tolist() for c in self.counts],
+            "query_ids": list(self.query_ids),
+            "length": self.length,
+            "rng": self._rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.first, self.second = list(state["first"]), list(state["second"])
+        self.targets = list(state["targets"])
+        self.counts = [np.asarray(c, np.float32) for c in state["counts"]]
+        self.query_ids = list(state["query_ids"])
+        self.length = state["length"]
+        self._rng.bit_generator.state = state["rng"]

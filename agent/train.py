@@ -1,0 +1,352 @@
+"""The training loop: act, store, update, ask, learn from answers, evaluate, checkpoint.
+
+Writes into `out_dir`: `config.json` (resolved settings), `metrics.csv` (one row per training
+episode; evaluation columns filled when an evaluation ran), `summary.json`, and `checkpoint/`
+(written at episode ends, atomically; `resume=True` continues from it).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from agent.core.agent import UBP2Agent
+from agent.core.budget import PreferenceBudget
+from agent.core.buffer import ReplayBuffer
+from agent.core.config import AgentConfig
+from agent.envs import make_env
+from agent.envs.types import PreferenceEnv
+from agent.feedback import FeedbackSource
+from agent.preferences import QueryPair
+
+log = logging.getLogger(__name__)
+
+METRIC_FIELDS = [
+    "env_step",
+    "agent_step",
+    "episode",
+    "phase",
+    "episode_return",
+    "episode_success",
+    "eval_success",
+    "eval_return",
+    "labels_used",
+    "queries_asked",
+    "beta_r",
+    "beta_d",
+    "beta_v",
+    "plan_ms",
+    "update_ms",
+    "reward_accuracy",
+    "consistency_loss",
+    "value_loss",
+    "reward_loss",
+    "pi_entropy",
+    "wall_s",
+]
+
+
+@dataclass
+class LoopState:
+    env_step: int = 0
+    agent_step: int = 0
+    episode: int = 0
+    next_query_id: int = 0
+    next_round_env_step: int = 0
+    next_eval_env_step: int = 0
+    next_checkpoint_env_step: int = 0
+    evals: int = 0
+    pretrained: bool = False
+    planning: bool = True
+    switch_env_step: int | None = None
+    wall_s: float = 0.0
+
+
+ProgressCallback = Callable[[dict], None]
+
+
+class Trainer:
+    def __init__(
+        self,
+        config: AgentConfig,
+        out_dir: Path,
+        feedback: FeedbackSource,
+        resume: bool = False,
+        progress: ProgressCallback | None = None,
+    ) -> None:
+        self.config = config.validate()
+        self.out = Path(out_dir)
+        self.feedback = feedback
+        self.progress = progress
+        r = config.run
+        torch.set_num_threads(r.threads)
+        self.env: PreferenceEnv = make_env(r.task, r.seed, r.action_repeat)
+        spec = self.env.spec
+        capacity = r.env_steps // r.action_repeat + spec.max_agent_steps + 1
+        self.buffer = ReplayBuffer(capacity, spec.obs_dim, spec.action_dim, spec.snapshot_dim)
+        self.agent = UBP2Agent(spec.obs_dim, spec.action_dim, config)
+        self.budget = PreferenceBudget(config.query.budget)
+        self.outstanding: dict[int, QueryPair] = {}
+        self.state = LoopState(
+            next_round_env_step=max(config.query.first_round_env_step, r.seed_env_steps),
+            next_eval_env_step=r.eval_every_env_steps,
+            next_checkpoint_env_step=r.checkpoint_every_env_steps,
+        )
+        self._random = np.random.default_rng(r.seed + 3)
+        self.out.mkdir(parents=True, exist_ok=True)
+        if resume and (self.out / "checkpoint" / "trainer.json").exists():
+            self._load_checkpoint()
+        else:
+            (self.out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+            with (self.out / "metrics.csv").open("w", newline="") as f:
+                csv.DictWriter(f, METRIC_FIELDS).writeheader()
+
+    # --- the loop -----------------------------------------------------------------------
+    def run(self) -> dict:
+        r, s = self.config.run, self.state
+        started = time.perf_counter() - s.wall_s
+        while s.env_step < r.env_steps:
+            row = self._episode()
+            s.wall_s = time.perf_counter() - started
+            if s.env_step >= s.next_eval_env_step or s.env_step >= r.env_steps:
+                row.update(self._evaluate())
+                s.next_eval_env_step += r.eval_every_env_steps
+            row["wall_s"] = round(s.wall_s, 1)
+            self._write_row(row)
+            if self.progress:
+                self.progress(row)
+            if s.env_step >= s.next_checkpoint_env_step or s.env_step >= r.env_steps:
+                self._save_checkpoint()
+                s.next_checkpoint_env_step += r.checkpoint_every_env_steps
+        summary = self._summary()
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
+        return summary
+
+    def _episode(self) -> dict:
+        r, s, agent = self.config.run, self.state, self.agent
+        env = self.env
+        obs = env.reset()
+        context = env.context
+        agent.start_episode()
+        true_return, success = 0.0, False
+        plan_ms, update_ms, losses = [], [], []
+        while True:
+            if s.env_step < r.seed_env_steps:
+                action = self._random.uniform(-1.0, 1.0, size=env.spec.action_dim)
+            elif s.planning:
+                t0 = time.perf_counter()
+                action = agent.plan(obs)
+                plan_ms.append((time.perf_counter() - t0) * 1000)
+            else:
+                action = agent.policy_action(obs)
+            result = env.step(action)
+            self.buffer.add(obs, action, result, s.episode, context)
+            s.env_step += result.env_steps
+            s.agent_step += 1
+            true_return += result.oracle.true_reward
+            success = success or result.oracle.success
+            if s.env_step >= r.seed_env_steps:
+                updates = r.updates_per_agent_step
+                if not s.pretrained:
+                    updates = s.agent_step  # one pass of updates over the random data
+                    s.pretrained = True
+                for _ in range(updates):
+                    t0 = time.perf_counter()
+                    losses.append(agent.update(self.buffer))
+                    update_ms.append((time.perf_counter() - t0) * 1000)
+            self._ask_and_learn()
+            obs = result.obs
+            if result.truncated or s.env_step >= r.env_steps:
+                break
+        s.episode += 1
+        betas = agent.betas
+        row = {
+            "env_step": s.env_step,
+            "agent_step": s.agent_step,
+            "episode": s.episode,
+            "phase": "seed" if s.env_step <= r.seed_env_steps else ("plan" if s.planning else "policy"),
+            "episode_return": round(true_return, 3),
+            "episode_success": int(success),
+            "labels_used": self.budget.labelled,
+            "queries_asked": self.budget.asked,
+            "beta_r": f"{betas.r:.4g}",
+            "beta_d": f"{betas.d:.4g}",
+            "beta_v": f"{betas.v:.4g}",
+            "plan_ms": f"{np.mean(plan_ms):.1f}" if plan_ms else "",
+            "update_ms": f"{np.mean(update_ms):.1f}" if update_ms else "",
+        }
+        if losses:
+            for key in ("consistency_loss", "value_loss", "reward_loss", "pi_entropy"):
+                row[key] = f"{np.mean([m[key] for m in losses]):.4g}"
+        return row
+
+    def _ask_and_learn(self) -> None:
+        s, q = self.state, self.config.query
+        if s.planning and s.env_step >= s.next_round_env_step and self.budget.remaining > 0:
+            count = self.budget.grant(q.queries_per_round)
+            if count and len(self.buffer.valid_starts(q.segment_length)) > 0:
+                pairs = self.agent.select_queries(self.buffer, count, s.next_query_id)
+                s.next_query_id += len(pairs)
+                self.budget.record_asked(len(pairs))
+                self.outstanding.update({p.query_id: p for p in pairs})
+                self.feedback.submit(pairs, self.buffer)
+                log.info("asked %d queries at env step %d", len(pairs), s.env_step)
+            s.next_round_env_step += q.round_every_env_steps
+        answers = self.feedback.poll()
+        if answers:
+            for answer in answers:
+                pair = self.outstanding.pop(answer.query_id, None)
+                if pair is None:
+                    log.warning("ignoring an answer to unknown query %d", answer.query_id)
+                    continue
+                self.budget.record_answer(answer)
+                self.agent.labels.add(pair, answer)
+            metrics = self.agent.train_reward(self.buffer)
+            log.info("reward model: %s, %d labels", metrics, len(self.agent.labels))
+        if s.planning and self.budget.spent:
+            s.planning = False
+            s.switch_env_step = s.env_step
+            log.info("preference budget spent at env step %d: acting with the policy", s.env_step)
+
+    # --- evaluation ---------------------------------------------------------------------
+    def _evaluate(self) -> dict:
+        r, s = self.config.run, self.state
+        env = make_env(r.task, r.seed + 10_000 + s.evals, r.action_repeat)
+        successes, returns = [], []
+        for _ in range(r.eval_episodes):
+            obs = env.reset()
+            self.agent.start_episode()
+            success, total = False, 0.0
+            while True:
+                if s.planning and s.env_step > r.seed_env_steps:
+                    action = self.agent.planner.plan(obs, self.agent.betas, explore=False)[0]
+                else:
+                    action = self.agent.policy_action(obs, explore=False)
+                result = env.step(action)
+                success = success or result.oracle.success
+                total += result.oracle.true_reward
+                obs = result.obs
+                if result.truncated:
+                    break
+            successes.append(success)
+            returns.append(total)
+        env.close()
+        s.evals += 1
+        return {
+            "eval_success": f"{np.mean(successes):.3f}",
+            "eval_return": f"{np.mean(returns):.2f}",
+            "reward_accuracy": f"{self._reward_accuracy():.4f}",
+        }
+
+    def _reward_accuracy(self) -> float:
+        """Agreement with the true reward on random buffer pairs never shown to the teacher."""
+        r, length = self.config.run, self.config.query.segment_length
+        if len(self.buffer.valid_starts(length)) == 0:
+            return math.nan
+        rng = np.random.default_rng(r.seed + 99 + self.state.evals)
+        starts = self.buffer.sample_segments(2 * r.accuracy_pairs, length, rng)
+        first, second = starts[: r.accuracy_pairs], starts[r.accuracy_pairs :]
+        asked = set(zip(self.agent.labels.first, self.agent.labels.second, strict=True))
+        keep = np.array([(a, b) not in asked and (b, a) not in asked for a, b in zip(first, second, strict=True)])
+        return self.agent.reward_accuracy(self.buffer, first[keep], second[keep], length)
+
+    # --- files --------------------------------------------------------------------------
+    def _write_row(self, row: dict) -> None:
+        with (self.out / "metrics.csv").open("a", newline="") as f:
+            csv.DictWriter(f, METRIC_FIELDS, extrasaction="ignore").writerow(row)
+
+    def _summary(self) -> dict:
+        rows = list(csv.DictReader((self.out / "metrics.csv").open()))
+        evals = [row for row in rows if row["eval_success"]]
+        return {
+            "method": self.config.method,
+            "task": self.config.run.task,
+            "seed": self.config.run.seed,
+            "env_steps": self.state.env_step,
+            "budget_switch_env_step": self.state.switch_env_step,
+            "labels_used": self.budget.labelled,
+            "queries_asked": self.budget.asked,
+            "final_eval_success": float(evals[-1]["eval_success"]) if evals else None,
+            "final_reward_accuracy": float(evals[-1]["reward_accuracy"]) if evals else None,
+            "wall_s": round(self.state.wall_s, 1),
+        }
+
+    def _save_checkpoint(self) -> None:
+        tmp = self.out / "checkpoint.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        torch.save(self.agent.state_dict(), tmp / "agent.pt")
+        self.buffer.save(tmp / "buffer.npz")
+        trainer = {
+            "state": vars(self.state),
+            "budget": self.budget.state_dict(),
+            "outstanding": {str(k): _pair_to_json(p) for k, p in self.outstanding.items()},
+            "random": self._random.bit_generator.state,
+            "feedback": self.feedback.state_dict() if hasattr(self.feedback, "state_dict") else None,
+        }
+        (tmp / "trainer.json").write_text(json.dumps(trainer))
+        final = self.out / "checkpoint"
+        old = self.out / "checkpoint.old"
+        shutil.rmtree(old, ignore_errors=True)
+        if final.exists():
+            final.rename(old)
+        tmp.rename(final)
+        shutil.rmtree(old, ignore_errors=True)
+        log.info("checkpoint at env step %d", self.state.env_step)
+
+    def _load_checkpoint(self) -> None:
+        folder = self.out / "checkpoint"
+        trainer = json.loads((folder / "trainer.json").read_text())
+        self.state = LoopState(**trainer["state"])
+        self.budget = PreferenceBudget(**trainer["budget"])
+        self.outstanding = {int(k): _pair_from_json(v) for k, v in trainer["outstanding"].items()}
+        self._random.bit_generator.state = trainer["random"]
+        if trainer["feedback"] is not None and hasattr(self.feedback, "load_state_dict"):
+            self.feedback.load_state_dict(trainer["feedback"])
+        self.agent.load_state_dict(torch.load(folder / "agent.pt", weights_only=False))
+        self.buffer.load(folder / "buffer.npz")
+        for _ in range(self.state.episode):  # replay the goal sequence to where it stopped
+            self.env.reset()
+        self._truncate_metrics(self.state.env_step)
+        log.info("resumed at env step %d", self.state.env_step)
+
+    def _truncate_metrics(self, env_step: int) -> None:
+        path = self.out / "metrics.csv"
+        rows = [row for row in csv.DictReader(path.open()) if int(row["env_step"]) <= env_step]
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, METRIC_FIELDS)
+            writer.writeheader()
+            writer.writerows(rows)
+
+
+def _pair_to_json(pair: QueryPair) -> dict:
+    return {
+        "query_id": pair.query_id,
+        "first": pair.first.start,
+        "second": pair.second.start,
+        "length": pair.first.length,
+        "score": pair.score,
+        "uncertainty": pair.uncertainty,
+    }
+
+
+def _pair_from_json(data: dict) -> QueryPair:
+    from agent.preferences import Segment
+
+    return QueryPair(
+        query_id=data["query_id"],
+        first=Segment(data["first"], data["length"]),
+        second=Segment(data["second"], data["length"]),
+        score=data["score"],
+        uncertainty=data["uncertainty"],
+    )
