@@ -57,7 +57,10 @@ class TeacherFeedback:
         pass
 
     def state_dict(self) -> dict:
-        return {"teacher_rng": self.teacher._rng.bit_generator.state, "rng": self._rng.bit_generator.state}
+        return {
+            "teacher_rng": self.teacher._rng.bit_generator.state,
+            "rng": self._rng.bit_generator.state,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         self.teacher._rng.bit_generator.state = state["teacher_rng"]

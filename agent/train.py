@@ -174,7 +174,9 @@ class Trainer:
             "env_step": s.env_step,
             "agent_step": s.agent_step,
             "episode": s.episode,
-            "phase": "seed" if s.env_step <= r.seed_env_steps else ("plan" if s.planning else "policy"),
+            "phase": "seed"
+            if s.env_step <= r.seed_env_steps
+            else ("plan" if s.planning else "policy"),
             "episode_return": round(true_return, 3),
             "episode_success": int(success),
             "labels_used": self.budget.labelled,
@@ -257,7 +259,12 @@ class Trainer:
         starts = self.buffer.sample_segments(2 * r.accuracy_pairs, length, rng)
         first, second = starts[: r.accuracy_pairs], starts[r.accuracy_pairs :]
         asked = set(zip(self.agent.labels.first, self.agent.labels.second, strict=True))
-        keep = np.array([(a, b) not in asked and (b, a) not in asked for a, b in zip(first, second, strict=True)])
+        keep = np.array(
+            [
+                (a, b) not in asked and (b, a) not in asked
+                for a, b in zip(first, second, strict=True)
+            ]
+        )
         return self.agent.reward_accuracy(self.buffer, first[keep], second[keep], length)
 
     # --- files --------------------------------------------------------------------------
@@ -292,7 +299,9 @@ class Trainer:
             "budget": self.budget.state_dict(),
             "outstanding": {str(k): _pair_to_json(p) for k, p in self.outstanding.items()},
             "random": self._random.bit_generator.state,
-            "feedback": self.feedback.state_dict() if hasattr(self.feedback, "state_dict") else None,
+            "feedback": self.feedback.state_dict()
+            if hasattr(self.feedback, "state_dict")
+            else None,
         }
         (tmp / "trainer.json").write_text(json.dumps(trainer))
         final = self.out / "checkpoint"

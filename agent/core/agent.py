@@ -6,6 +6,7 @@ Knows nothing about HTTP, files or the command line.
 
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
@@ -34,7 +35,9 @@ class RunningScale:
         q = q.detach().float().flatten()
         spread = (torch.quantile(q, 0.95) - torch.quantile(q, 0.05)).item()
         spread = max(spread, 1.0)
-        self.value = spread if not self.initialised else self.value + self.tau * (spread - self.value)
+        self.value = (
+            spread if not self.initialised else self.value + self.tau * (spread - self.value)
+        )
         self.initialised = True
 
 
@@ -49,8 +52,14 @@ class UBP2Agent:
         groups = self.model.parameter_groups()
         self.optim = torch.optim.Adam(groups["model"], lr=config.optim.lr)
         self.pi_optim = torch.optim.Adam(groups["policy"], lr=config.optim.lr, eps=1e-5)
+        # The planner runs forward passes only: give it a bf16 copy of the model (native bf16
+        # kernels, no autocast casts), refreshed from the fp32 weights before each plan.
+        self.plan_model = self.model
+        if config.model.bf16:
+            self.plan_model = copy.deepcopy(self.model).to(torch.bfloat16).requires_grad_(False)
+        self._plan_model_stale = False
         self.planner = OptimisticMPPI(
-            self.model, config.planner, config.optim.discount, config.model.bf16
+            self.plan_model, config.planner, config.optim.discount, config.planner.compile
         )
         self.tuner = BonusTuner(config.bonus)
         self.labels = LabelledPairs(config.model.reward_members, seed + 1)
@@ -58,8 +67,18 @@ class UBP2Agent:
         self.last_betas = self.tuner.betas()
 
     # --- acting -------------------------------------------------------------------------
+    def _sync_plan_model(self) -> None:
+        if self._plan_model_stale and self.plan_model is not self.model:
+            with torch.no_grad():
+                for dst, src in zip(
+                    self.plan_model.parameters(), self.model.parameters(), strict=True
+                ):
+                    dst.copy_(src)
+        self._plan_model_stale = False
+
     def plan(self, obs: np.ndarray, explore: bool = True) -> np.ndarray:
         """Optimistic MPC action; also feeds the β tuner when exploring."""
+        self._sync_plan_model()
         self.last_betas = self.tuner.betas()
         action, stats = self.planner.plan(obs, self.last_betas, explore=explore)
         if explore:
@@ -84,7 +103,9 @@ class UBP2Agent:
         rewards = self.model.reward(z, actions.reshape(m * t, -1)).float()  # (K_r, M*T)
         return rewards.view(-1, m, t).sum(dim=-1)
 
-    def _pair_loss(self, buffer: ReplayBuffer, idx: np.ndarray, detach_latent: bool) -> tuple[torch.Tensor, float]:
+    def _pair_loss(
+        self, buffer: ReplayBuffer, idx: np.ndarray, detach_latent: bool
+    ) -> tuple[torch.Tensor, float]:
         first, second, targets, counts = self.labels.arrays()
         length = self.labels.length
         starts = np.concatenate([first[idx], second[idx]])
@@ -99,11 +120,15 @@ class UBP2Agent:
         else:
             returns = self._segment_member_returns(obs_t, act_t)
         target = torch.as_tensor(targets[idx])
-        loss = bradley_terry_loss(returns[:, :m], returns[:, m:], target, torch.as_tensor(counts[:, idx]))
+        loss = bradley_terry_loss(
+            returns[:, :m], returns[:, m:], target, torch.as_tensor(counts[:, idx])
+        )
         predicted_second = (returns[:, m:] > returns[:, :m]).float()
         decided = target != 0.5
         accuracy = (
-            (predicted_second[:, decided] == target[decided]).float().mean().item() if decided.any() else 1.0
+            (predicted_second[:, decided] == target[decided]).float().mean().item()
+            if decided.any()
+            else 1.0
         )
         return loss, accuracy
 
@@ -116,7 +141,9 @@ class UBP2Agent:
         model = self.model
         with autocast(c.model.bf16):
             with torch.no_grad():
-                next_z = model.encode(obs[1:].reshape(-1, obs.shape[-1])).view(horizon, o.batch_size, -1)
+                next_z = model.encode(obs[1:].reshape(-1, obs.shape[-1])).view(
+                    horizon, o.batch_size, -1
+                )
             z0 = model.encode(obs[0])
             members = z0.expand(c.model.dynamics_members, *z0.shape)
             consistency = torch.zeros(())
@@ -131,13 +158,17 @@ class UBP2Agent:
             with torch.no_grad():
                 encoded = torch.cat([z0.detach()[None], next_z[:-1]])  # (H, B, L)
                 flat_a = actions.reshape(-1, actions.shape[-1])
-                reward = model.reward(encoded.reshape(-1, encoded.shape[-1]), flat_a).float().mean(0)
+                reward = (
+                    model.reward(encoded.reshape(-1, encoded.shape[-1]), flat_a).float().mean(0)
+                )
                 flat_next = next_z.reshape(-1, next_z.shape[-1])
                 next_q = model.Q(flat_next, model.pi(flat_next)[0], target=True).float()
                 pick = torch.randperm(next_q.shape[0])[:2]
                 td_target = reward + o.discount * next_q[pick].min(0).values  # (H * B,)
             q = model.Q(zs[:-1].reshape(-1, zs.shape[-1]), flat_a).float()  # (K_q, H * B)
-            weights = (o.consistency_rho ** torch.arange(horizon, dtype=torch.float32)).repeat_interleave(o.batch_size)
+            weights = (
+                o.consistency_rho ** torch.arange(horizon, dtype=torch.float32)
+            ).repeat_interleave(o.batch_size)
             value_loss = ((q - td_target).square() * weights).mean()
             total = o.consistency_coef * consistency + o.value_coef * value_loss
             reward_loss, reward_acc = torch.zeros(()), float("nan")
@@ -147,10 +178,13 @@ class UBP2Agent:
                 total = total + o.reward_coef * reward_loss
         self.optim.zero_grad(set_to_none=True)
         total.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.optim.param_groups[0]["params"], o.grad_clip)
+        grad_norm = torch.nn.utils.clip_grad_norm_(
+            self.optim.param_groups[0]["params"], o.grad_clip
+        )
         self.optim.step()
         pi_loss, entropy = self._update_policy(zs.detach(), horizon)
         model.update_targets(o.tau)
+        self._plan_model_stale = True
         return {
             "consistency_loss": consistency.item(),
             "value_loss": value_loss.item(),
@@ -170,7 +204,9 @@ class UBP2Agent:
         pick = torch.randperm(q.shape[0])[:2]
         q = q[pick].mean(0)
         self.q_scale.update(q)
-        weights = (o.consistency_rho ** torch.arange(horizon + 1, dtype=torch.float32)).repeat_interleave(zs.shape[1])
+        weights = (
+            o.consistency_rho ** torch.arange(horizon + 1, dtype=torch.float32)
+        ).repeat_interleave(zs.shape[1])
         loss = ((o.entropy_coef * log_prob.float() - q / self.q_scale.value) * weights).mean()
         self.pi_optim.zero_grad(set_to_none=True)
         loss.backward()
@@ -194,14 +230,16 @@ class UBP2Agent:
         if o.reward_trains_encoder:
             params += list(self.model._encoder.parameters())
         optim = torch.optim.Adam(params, lr=o.lr)
-        accuracy, epoch = 0.0, 0
-        for epoch in range(1, o.reward_epochs + 1):
+        accuracy, epochs = 0.0, 0
+        for epochs in range(1, o.reward_epochs + 1):  # noqa: B007 (reported below)
             order = self.rng.permutation(n)
             correct = []
             for begin in range(0, n, 64):
                 idx = order[begin : begin + 64]
                 with autocast(self.config.model.bf16):
-                    loss, acc = self._pair_loss(buffer, idx, detach_latent=not o.reward_trains_encoder)
+                    loss, acc = self._pair_loss(
+                        buffer, idx, detach_latent=not o.reward_trains_encoder
+                    )
                 optim.zero_grad(set_to_none=True)
                 loss.backward()
                 optim.step()
@@ -209,19 +247,26 @@ class UBP2Agent:
             accuracy = sum(correct) / n
             if accuracy > 0.97:
                 break
-        return {"reward_epochs": epoch, "reward_train_accuracy": accuracy}
+        self._plan_model_stale = True
+        return {"reward_epochs": epochs, "reward_train_accuracy": accuracy}
 
     @torch.no_grad()
-    def segment_returns(self, buffer: ReplayBuffer, starts: np.ndarray, length: int) -> torch.Tensor:
+    def segment_returns(
+        self, buffer: ReplayBuffer, starts: np.ndarray, length: int
+    ) -> torch.Tensor:
         """Predicted return of each member for segments at `starts`: (K_r, M)."""
         out = []
         for begin in range(0, len(starts), 512):
             obs, actions = buffer.segment_arrays(starts[begin : begin + 512], length)
             with autocast(self.config.model.bf16):
-                out.append(self._segment_member_returns(torch.as_tensor(obs), torch.as_tensor(actions)))
+                out.append(
+                    self._segment_member_returns(torch.as_tensor(obs), torch.as_tensor(actions))
+                )
         return torch.cat(out, dim=1) if out else torch.zeros(self.config.model.reward_members, 0)
 
-    def select_queries(self, buffer: ReplayBuffer, count: int, first_query_id: int) -> list[QueryPair]:
+    def select_queries(
+        self, buffer: ReplayBuffer, count: int, first_query_id: int
+    ) -> list[QueryPair]:
         """Draw candidate pairs from the whole buffer and keep the global top `count`."""
         q = self.config.query
         length = q.segment_length
@@ -244,11 +289,15 @@ class UBP2Agent:
         ]
 
     @torch.no_grad()
-    def reward_accuracy(self, buffer: ReplayBuffer, first: np.ndarray, second: np.ndarray, length: int) -> float:
+    def reward_accuracy(
+        self, buffer: ReplayBuffer, first: np.ndarray, second: np.ndarray, length: int
+    ) -> float:
         """Agreement of the ensemble-mean reward with the true reward on pairs (ties excluded)."""
         if len(first) == 0:
             return float("nan")
-        predicted = self.segment_returns(buffer, np.concatenate([first, second]), length).mean(0).numpy()
+        predicted = (
+            self.segment_returns(buffer, np.concatenate([first, second]), length).mean(0).numpy()
+        )
         true = buffer.oracle_segment_returns(np.concatenate([first, second]), length)
         m = len(first)
         true_diff, pred_diff = true[m:] - true[:m], predicted[m:] - predicted[:m]
@@ -272,6 +321,7 @@ class UBP2Agent:
 
     def load_state_dict(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
+        self._plan_model_stale = True
         self.optim.load_state_dict(state["optim"])
         self.pi_optim.load_state_dict(state["pi_optim"])
         self.tuner.load_state_dict(state["tuner"])

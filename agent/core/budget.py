@@ -40,7 +40,9 @@ class PreferenceBudget:
 
     def record_asked(self, count: int) -> None:
         if self.asked + count > self.total:
-            raise BudgetExceededError(f"asking {count} more would exceed the budget of {self.total}")
+            raise BudgetExceededError(
+                f"asking {count} more would exceed the budget of {self.total}"
+            )
         self.asked += count
 
     def record_answer(self, answer: Answer) -> None:

@@ -20,8 +20,8 @@ QUERY_METHODS: tuple[str, ...] = ("optimistic", "uniform", "disagreement", "entr
 class ModelConfig:
     latent_dim: int = 64
     """Size of the latent state z = h(s)."""
-    hidden_dim: int = 256
-    """Width of every MLP."""
+    hidden_dim: int = 192
+    """Width of every MLP (TD-MPC2: 512; 192 meets the CPU planning budget, docs/benchmarks.md)."""
     layers: int = 2
     """Hidden layers per MLP."""
     activation: str = "silu"
@@ -44,8 +44,8 @@ class ModelConfig:
 class PlannerConfig:
     horizon: int = 3
     """Imagined agent steps per candidate trajectory."""
-    iterations: int = 6
-    """MPPI refinement iterations per planning step."""
+    iterations: int = 4
+    """MPPI refinement iterations per planning step (TD-MPC2: 6)."""
     samples: int = 256
     """Candidate action sequences sampled from the MPPI Gaussian per iteration."""
     policy_trajectories: int = 24
@@ -56,6 +56,8 @@ class PlannerConfig:
     """Softmax temperature of the elite weights (on the score J)."""
     min_std: float = 0.05
     max_std: float = 2.0
+    compile: bool = True
+    """torch.compile the trajectory scoring (about 2x faster on CPU; about 30 s at first plan)."""
 
 
 @dataclass(frozen=True)
@@ -107,8 +109,8 @@ class QueryConfig:
 @dataclass(frozen=True)
 class OptimConfig:
     lr: float = 3e-4
-    batch_size: int = 256
-    """Transition sequences per update."""
+    batch_size: int = 128
+    """Transition sequences per update (TD-MPC2 uses 256; halved for CPU, docs/benchmarks.md)."""
     discount: float = 0.98
     """γ, per agent step."""
     consistency_rho: float = 0.5
@@ -120,8 +122,8 @@ class OptimConfig:
     tau: float = 0.01
     """Polyak rate of the target Q ensemble."""
     grad_clip: float = 20.0
-    pair_batch: int = 64
-    """Labelled pairs per joint update."""
+    pair_batch: int = 16
+    """Labelled pairs per joint update (each is 2 × segment_length states)."""
     reward_epochs: int = 100
     """Passes over the labelled pairs after each round of new labels (stops early at 97%)."""
     reward_trains_encoder: bool = True
@@ -222,3 +224,60 @@ def apply_method(config: AgentConfig, method: str) -> AgentConfig:
     elif method.startswith("horizon-"):
         planner = replace(planner, horizon=int(method.removeprefix("horizon-")))
     return replace(config, method=method, bonus=bonus, query=query, planner=planner).validate()
+
+
+SIZE_PRESETS: dict[str, str] = {
+    "cpu": "default: latent 64, MLP 192, 256 samples, 4 iterations, bf16, compiled scoring",
+    "tdmpc2": "TD-MPC2's full size: latent 512, MLP 512, 512 samples, 6 iterations, batch 256",
+    "tiny": "for tests and the toy task: latent 32, MLP 64, 64 samples, 3 iterations",
+}
+
+
+def apply_size(config: AgentConfig, size: str) -> AgentConfig:
+    """Model and planner sizes by preset name (`SIZE_PRESETS`)."""
+    if size not in SIZE_PRESETS:
+        raise unknown_choice("size", size, SIZE_PRESETS)
+    if size == "cpu":
+        return config
+    if size == "tdmpc2":
+        model = replace(config.model, latent_dim=512, hidden_dim=512)
+        planner = replace(config.planner, samples=512, iterations=6, elites=64)
+        optim = replace(config.optim, batch_size=256)
+    else:
+        model = replace(config.model, latent_dim=32, hidden_dim=64, bf16=False)
+        planner = replace(
+            config.planner,
+            samples=64,
+            iterations=3,
+            elites=16,
+            policy_trajectories=8,
+            compile=False,
+        )
+        optim = replace(config.optim, batch_size=64)
+    return replace(config, model=model, planner=planner, optim=optim)
+
+
+def task_defaults(task: str) -> AgentConfig:
+    """Defaults for a task: Meta-World runs use action repeat 2 and 50-env-step segments; the
+    toy task is short, so everything happens a hundred times sooner."""
+    if task != "toy-reach":
+        return AgentConfig(run=RunConfig(task=task))
+    config = AgentConfig(
+        run=RunConfig(
+            task=task,
+            env_steps=3000,
+            action_repeat=1,
+            seed_env_steps=500,
+            eval_every_env_steps=500,
+            eval_episodes=5,
+            checkpoint_every_env_steps=1000,
+        ),
+        query=QueryConfig(
+            budget=100,
+            segment_length=10,
+            queries_per_round=20,
+            first_round_env_step=500,
+            round_every_env_steps=500,
+        ),
+    )
+    return apply_size(config, "tiny")

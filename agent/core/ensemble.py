@@ -26,7 +26,11 @@ class EnsembleLinear(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dim() == 2:
-            return torch.einsum("bi,kio->kbo", x, self.weight) + self.bias
+            # One GEMM against all members' weights side by side beats K broadcast matmuls.
+            k, n_in, n_out = self.weight.shape
+            flat_w = self.weight.permute(1, 0, 2).reshape(n_in, k * n_out)
+            flat_b = self.bias.reshape(k * n_out)
+            return torch.addmm(flat_b, x, flat_w).view(x.shape[0], k, n_out).transpose(0, 1)
         assert x.shape[0] == self.members, f"expected {self.members} members, got {x.shape}"
         return torch.baddbmm(self.bias, x, self.weight)
 
@@ -83,4 +87,7 @@ class SimNorm(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         shape = x.shape
-        return F.softmax(x.view(*shape[:-1], -1, self.group), dim=-1).view(shape)
+        groups = x.reshape(*shape[:-1], -1, self.group)
+        # Written out: CPU softmax over a last dim of 8 is several times slower than this.
+        e = (groups - groups.amax(dim=-1, keepdim=True)).exp()
+        return (e / e.sum(dim=-1, keepdim=True)).view(shape)

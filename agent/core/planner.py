@@ -37,21 +37,27 @@ def autocast(enabled: bool):
 
 
 class OptimisticMPPI:
+    """Plans with `model`, which may be a bf16 copy of the learned model (see UBP2Agent)."""
+
     def __init__(
-        self, model: WorldModel, config: PlannerConfig, discount: float, bf16: bool
+        self, model: WorldModel, config: PlannerConfig, discount: float, compile: bool = False
     ) -> None:
         self.model = model
         self.config = config
         self.discount = discount
-        self.bf16 = bf16
+        self.dtype = next(model.parameters()).dtype
         self._previous_mean: torch.Tensor | None = None
+        # Fixed shapes and β passed as a tensor, so the compiled graph is built once.
+        self._score = torch.compile(self.score, dynamic=False) if compile else self.score
 
     def reset(self) -> None:
         """Forget the warm start (call at the start of an episode)."""
         self._previous_mean = None
 
-    def score(self, z: torch.Tensor, actions: torch.Tensor, betas: Betas) -> TrajectoryScores:
-        """Score candidates. z (N, L) start latents, actions (H, N, A) -> TrajectoryScores."""
+    def score(
+        self, z: torch.Tensor, actions: torch.Tensor, betas: torch.Tensor
+    ) -> TrajectoryScores:
+        """Score candidates: z (N, L), actions (H, N, A), betas (3,) holding β_r, β_d, β_v."""
         model, gamma = self.model, self.discount
         horizon, n, _ = actions.shape
         assert z.shape[0] == n, (z.shape, actions.shape)
@@ -75,7 +81,7 @@ class OptimisticMPPI:
         values = model.Q(z, model.pi(z)[0]).float()  # (K_q, N)
         predicted += discount * values.mean(0)
         bonus_v = discount * value_disagreement(values)
-        total = predicted + betas.r * bonus_r + betas.d * bonus_d + betas.v * bonus_v
+        total = predicted + betas[0] * bonus_r + betas[1] * bonus_d + betas[2] * bonus_v
         return TrajectoryScores(total, predicted, bonus_r, bonus_d, bonus_v)
 
     @torch.no_grad()
@@ -83,42 +89,42 @@ class OptimisticMPPI:
         self, obs: np.ndarray, betas: Betas, explore: bool = True
     ) -> tuple[np.ndarray, PlanStatistics]:
         """One MPC step: refine the action-sequence distribution, return its first action."""
-        c, model = self.config, self.model
+        c, model, dtype = self.config, self.model, self.dtype
         horizon, action_dim = c.horizon, model.action_dim
-        with autocast(self.bf16):
-            z0 = model.encode(torch.as_tensor(obs, dtype=torch.float32)[None])
-            n_pi, n = c.policy_trajectories, c.samples + c.policy_trajectories
-            actions = torch.empty(horizon, n, action_dim)
-            if n_pi > 0:
-                z = z0.expand(n_pi, -1)
-                for t in range(horizon):
-                    actions[t, :n_pi] = model.pi(z)[0].float()
-                    if t < horizon - 1:
-                        z = model.next(z, actions[t, :n_pi]).mean(0)
-            mean = torch.zeros(horizon, action_dim)
-            if self._previous_mean is not None:
-                mean[:-1] = self._previous_mean[1:]
-            std = torch.full((horizon, action_dim), c.max_std)
-            z_all = z0.expand(n, -1)
-            for _ in range(c.iterations):
-                noise = torch.randn(horizon, n - n_pi, action_dim)
-                actions[:, n_pi:] = (mean[:, None] + std[:, None] * noise).clamp(-1.0, 1.0)
-                scores = self.score(z_all, actions, betas)
-                elite_values, elite_idx = torch.topk(scores.total, c.elites)
-                elite_actions = actions[:, elite_idx]
-                weights = torch.exp(c.temperature * (elite_values - elite_values.max()))
-                weights = weights / weights.sum()
-                mean = (weights[None, :, None] * elite_actions).sum(1)
-                spread = (weights[None, :, None] * (elite_actions - mean[:, None]).square()).sum(1)
-                std = spread.sqrt().clamp(c.min_std, c.max_std)
-            choice = torch.multinomial(weights, 1).item()
-            action = elite_actions[0, choice]
-            if explore:
-                action = (action + std[0] * torch.randn(action_dim)).clamp(-1.0, 1.0)
-            policy_std = model.pi(z0)[2].float().mean().item()
+        beta_tensor = torch.tensor([betas.r, betas.d, betas.v])
+        z0 = model.encode(torch.as_tensor(obs, dtype=dtype)[None])
+        n_pi, n = c.policy_trajectories, c.samples + c.policy_trajectories
+        actions = torch.empty(horizon, n, action_dim)
+        if n_pi > 0:
+            z = z0.expand(n_pi, -1)
+            for t in range(horizon):
+                actions[t, :n_pi] = model.pi(z)[0].float()
+                if t < horizon - 1:
+                    z = model.next(z, actions[t, :n_pi].to(dtype)).mean(0)
+        mean = torch.zeros(horizon, action_dim)
+        if self._previous_mean is not None:
+            mean[:-1] = self._previous_mean[1:]
+        std = torch.full((horizon, action_dim), c.max_std)
+        z_all = z0.expand(n, -1).contiguous()
+        for _ in range(c.iterations):
+            noise = torch.randn(horizon, n - n_pi, action_dim)
+            actions[:, n_pi:] = (mean[:, None] + std[:, None] * noise).clamp(-1.0, 1.0)
+            scores = self._score(z_all, actions.to(dtype), beta_tensor)
+            elite_values, elite_idx = torch.topk(scores.total.float(), c.elites)
+            elite_actions = actions[:, elite_idx]
+            weights = torch.exp(c.temperature * (elite_values - elite_values.max()))
+            weights = weights / weights.sum()
+            mean = (weights[None, :, None] * elite_actions).sum(1)
+            spread = (weights[None, :, None] * (elite_actions - mean[:, None]).square()).sum(1)
+            std = spread.sqrt().clamp(c.min_std, c.max_std)
+        choice = torch.multinomial(weights, 1).item()
+        action = elite_actions[0, choice]
+        if explore:
+            action = (action + std[0] * torch.randn(action_dim)).clamp(-1.0, 1.0)
+        policy_std = model.pi(z0)[2].float().mean().item()
         self._previous_mean = mean
         stats = PlanStatistics(
-            return_spread=scores.predicted_return.std().item(),
+            return_spread=scores.predicted_return.float().std().item(),
             bonus_r=scores.bonus_r.mean().item(),
             bonus_d=scores.bonus_d.mean().item(),
             bonus_v=scores.bonus_v.mean().item(),
