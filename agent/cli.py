@@ -58,6 +58,9 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
     ablations.add_argument("--no-value-bonus", action="store_true")
     ablations.add_argument("--fixed-beta", type=float, help="fix β_r = β_d = β_v to this")
     ablations.add_argument("--queries", choices=QUERY_METHODS, help="query selection method")
+    ablations.add_argument(
+        "--bonus-strength", type=float, help="ρ of every auto-tuned bonus (docs/algorithm.md)"
+    )
     ablations.add_argument("--horizon", type=int, help="planning horizon in agent steps")
     parser.add_argument("--no-compile", action="store_true", help="do not torch.compile")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -164,6 +167,9 @@ def _train_config(args: argparse.Namespace):
     if args.fixed_beta is not None:
         b = args.fixed_beta
         bonus = replace(bonus, mode="fixed", beta_r=b, beta_d=b, beta_v=b)
+    if args.bonus_strength is not None:
+        r = args.bonus_strength
+        bonus = replace(bonus, strength_r=r, strength_d=r, strength_v=r)
     if args.queries is not None:
         query_cfg = replace(query_cfg, method=args.queries)
     if args.horizon is not None:

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from agent.core.agent import UBP2Agent
+from agent.core.bonus import Betas
 from agent.core.budget import PreferenceBudget
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig
@@ -73,6 +74,7 @@ class LoopState:
 
 
 ProgressCallback = Callable[[dict], None]
+NO_BONUS = Betas(0.0, 0.0, 0.0)
 
 
 class Trainer:
@@ -231,7 +233,8 @@ class Trainer:
             success, total = False, 0.0
             while True:
                 if s.planning and s.env_step > r.seed_env_steps:
-                    action = self.agent.planner.plan(obs, self.agent.betas, explore=False)[0]
+                    # Evaluation exploits: no optimism bonus, no action noise.
+                    action = self.agent.planner.plan(obs, NO_BONUS, explore=False)[0]
                 else:
                     action = self.agent.policy_action(obs, explore=False)
                 result = env.step(action)

@@ -13,7 +13,7 @@ from agent.envs.types import EnvSpec, EpisodeContext, OracleFeedback, StepResult
 TOY_EPISODE_ENV_STEPS = 100
 SUCCESS_RADIUS = 0.1
 _DT = 0.1
-_DAMPING = 0.8
+_DAMPING = 0.5
 
 
 class ToyReachEnv:
@@ -62,7 +62,7 @@ class ToyReachEnv:
             raise ValueError(f"action shape {action.shape} != (2,)")
         true_reward, success, taken = 0.0, False, 0
         while taken < self.spec.action_repeat and self._episode_env_steps < self.spec.max_env_steps:
-            self._vel = _DAMPING * self._vel + _DT * action
+            self._vel = _DAMPING * self._vel + (1.0 - _DAMPING) * action
             self._pos = np.clip(self._pos + _DT * self._vel, -1.0, 1.0)
             distance = float(np.linalg.norm(self._pos - self._goal))
             true_reward += -distance

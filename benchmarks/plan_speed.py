@@ -1,0 +1,138 @@
+"""Planning and update time per agent step, against the matmul floor measured in the same run.
+
+    .venv/bin/python benchmarks/plan_speed.py [--sizes cpu tdmpc2] [--threads 1 2] [--write-docs]
+
+For each size and thread count: median ms of one planning step (`UBP2Agent.plan`) and one joint
+update (`UBP2Agent.update`) on Meta-World-shaped data (39-d observations, 4-d actions). The
+floor is the plan's matrix-multiply FLOPs (counted by torch's FlopCounterMode) divided by the
+throughput of one large matmul in the same precision, measured here; the ratio says how far
+above pure arithmetic the planner runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from agent.core.agent import UBP2Agent
+from agent.core.buffer import ReplayBuffer
+from agent.core.config import AgentConfig, apply_size
+from agent.envs.types import EpisodeContext, OracleFeedback, StepResult
+from agent.preferences import Answer, Choice, QueryPair, Segment
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "benchmarks.md"
+BEGIN, END = "<!-- plan_speed:begin -->", "<!-- plan_speed:end -->"
+OBS, ACT, SNAP = 39, 4, 27
+
+
+def matmul_gflops(dtype: torch.dtype, n: int = 1024, repeats: int = 20) -> float:
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
+    for _ in range(3):
+        a @ b
+    start = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    return 2 * n**3 * repeats / (time.perf_counter() - start) / 1e9
+
+
+def filled_agent(config: AgentConfig) -> tuple[UBP2Agent, ReplayBuffer]:
+    rng = np.random.default_rng(0)
+    agent = UBP2Agent(OBS, ACT, config)
+    buffer = ReplayBuffer(5000, OBS, ACT, SNAP)
+    context = EpisodeContext(0, {})
+    for i in range(4000):
+        result = StepResult(
+            rng.normal(size=OBS), False, 2, np.zeros(SNAP), OracleFeedback(0.0, False)
+        )
+        buffer.add(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), result, i // 250, context)
+    length = config.query.segment_length
+    for j in range(200):
+        pair = QueryPair(j, Segment(j * 17, length), Segment(j * 17 + 5, length))
+        agent.labels.add(pair, Answer(j, Choice.FIRST))
+    return agent, buffer
+
+
+def measure(config: AgentConfig, repeats: int) -> dict[str, float]:
+    agent, buffer = filled_agent(config)
+    obs = np.random.default_rng(1).normal(size=OBS)
+    start = time.perf_counter()
+    agent.plan(obs)  # compiles, if enabled
+    first_plan_s = time.perf_counter() - start
+    for _ in range(3):
+        agent.plan(obs)
+        agent.update(buffer)
+    plan, update = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        agent.plan(obs)
+        t1 = time.perf_counter()
+        agent.update(buffer)
+        t2 = time.perf_counter()
+        plan.append(t1 - t0)
+        update.append(t2 - t1)
+    uncompiled = replace(config, planner=replace(config.planner, compile=False))
+    counter = FlopCounterMode(display=False)
+    counting_agent, _ = filled_agent(uncompiled)
+    with counter:
+        counting_agent.plan(obs)
+    return {
+        "plan_ms": statistics.median(plan) * 1000,
+        "update_ms": statistics.median(update) * 1000,
+        "plan_gflop": counter.get_total_flops() / 1e9,
+        "first_plan_s": first_plan_s,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", nargs="+", default=["cpu", "tdmpc2"])
+    parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--write-docs", action="store_true")
+    args = parser.parse_args()
+    lines = [
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}; "
+        f"medians of {args.repeats} steps; Meta-World shapes (obs 39, action 4).",
+        "",
+        "| size | threads | precision | plan ms | update ms | plan + update ms | plan GFLOP "
+        "| matmul GFLOP/s | floor ms | plan / floor | first plan s |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        peak = {"bf16": matmul_gflops(torch.bfloat16), "fp32": matmul_gflops(torch.float32)}
+        for size in args.sizes:
+            config = apply_size(AgentConfig(), size)
+            precision = "bf16" if config.model.bf16 else "fp32"
+            m = measure(config, args.repeats)
+            floor_ms = m["plan_gflop"] / peak[precision] * 1000
+            row = (
+                f"| {size} | {threads} | {precision} | {m['plan_ms']:.1f} | {m['update_ms']:.1f} | "
+                f"{m['plan_ms'] + m['update_ms']:.1f} | {m['plan_gflop']:.2f} | "
+                f"{peak[precision]:.0f} | {floor_ms:.1f} | {m['plan_ms'] / floor_ms:.1f} | "
+                f"{m['first_plan_s']:.1f} |"
+            )
+            print(row, flush=True)
+            lines.append(row)
+    text = "\n".join(lines)
+    print(text)
+    if args.write_docs:
+        doc = DOC.read_text()
+        head, rest = doc.split(BEGIN)
+        _, tail = rest.split(END)
+        command = "`.venv/bin/python benchmarks/plan_speed.py --write-docs`"
+        DOC.write_text(f"{head}{BEGIN}\nCommand: {command}\n\n{text}\n{END}{tail}")
+
+
+if __name__ == "__main__":
+    main()

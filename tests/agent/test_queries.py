@@ -1,0 +1,76 @@
+import numpy as np
+import pytest
+import torch
+
+from agent.core.queries import (
+    disagreement_score,
+    entropy_score,
+    optimistic_score,
+    select_queries,
+)
+
+
+@pytest.fixture
+def returns():
+    torch.manual_seed(0)
+    return torch.randn(5, 200) * 2, torch.randn(5, 200) * 2
+
+
+def _documented_optimistic(r0: np.ndarray, r1: np.ndarray, kappa: float) -> np.ndarray:
+    p = 1 / (1 + np.exp(-(r1 - r0)))
+    mean = p.mean(0)
+    best = np.maximum(r0.mean(0), r1.mean(0))
+    promise = (best - best.min()) / (best.max() - best.min())
+    return np.minimum(mean, 1 - mean) + p.std(0, ddof=1) + kappa * promise
+
+
+@pytest.mark.parametrize("method", ["optimistic", "disagreement", "entropy"])
+def test_select_queries_returns_the_top_k_by_its_documented_score(method, returns):
+    r0, r1 = returns
+    chosen, scores = select_queries(method, r0, r1, k=10, rng=np.random.default_rng(0))
+    p = 1 / (1 + np.exp(-(r1.numpy() - r0.numpy())))
+    expected = {
+        "optimistic": _documented_optimistic(r0.numpy(), r1.numpy(), 0.5),
+        "disagreement": p.std(0, ddof=1),
+        "entropy": -(p * np.log(p) + (1 - p) * np.log(1 - p)).mean(0),
+    }[method]
+    np.testing.assert_allclose(scores, expected, rtol=1e-4, atol=1e-6)
+    np.testing.assert_array_equal(np.sort(chosen), np.sort(np.argsort(-expected)[:10]))
+    assert list(chosen) == sorted(chosen, key=lambda i: -scores[i])  # best first
+
+
+def test_uniform_selection_returns_k_distinct_candidates(returns):
+    r0, r1 = returns
+    chosen, _ = select_queries("uniform", r0, r1, k=50, rng=np.random.default_rng(1))
+    assert len(set(chosen.tolist())) == 50
+    other, _ = select_queries("uniform", r0, r1, k=50, rng=np.random.default_rng(2))
+    assert set(chosen.tolist()) != set(other.tolist())
+
+
+def test_scores_ignore_a_per_member_reward_offset(returns):
+    r0, r1 = returns
+    offset = torch.tensor([[3.0], [-2.0], [0.0], [7.0], [1.0]])
+    for score in (
+        lambda a, b: optimistic_score(a, b, 0.5),
+        lambda a, b: disagreement_score(torch.sigmoid(b - a)),
+        lambda a, b: entropy_score(torch.sigmoid(b - a)),
+    ):
+        torch.testing.assert_close(
+            score(r0 + offset, r1 + offset), score(r0, r1), atol=1e-5, rtol=1e-5
+        )
+
+
+def test_optimistic_score_prefers_promising_pairs_among_equally_uncertain_ones():
+    # Two pairs with identical member disagreement; the second pair's better segment has a
+    # higher predicted return.
+    r0 = torch.tensor([[0.0, 10.0], [0.0, 10.0]])
+    r1 = torch.tensor([[1.0, 11.0], [-1.0, 9.0]])
+    scores = optimistic_score(r0, r1, promise_weight=0.5)
+    assert scores[1] > scores[0]
+    assert optimistic_score(r0, r1, promise_weight=0.0)[0] == pytest.approx(scores[0].item())
+
+
+def test_k_larger_than_candidates_returns_all(returns):
+    r0, r1 = returns
+    chosen, _ = select_queries("entropy", r0[:, :5], r1[:, :5], k=10, rng=np.random.default_rng(0))
+    assert sorted(chosen.tolist()) == [0, 1, 2, 3, 4]

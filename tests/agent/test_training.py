@@ -1,0 +1,107 @@
+"""The training loop on the toy task: budget, switch, metrics, checkpoints and resume."""
+
+import csv
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from agent.core.budget import BudgetExceededError, PreferenceBudget
+from agent.core.config import task_defaults
+from agent.feedback import TeacherFeedback
+from agent.preferences import Answer, Choice
+from agent.teachers import make_teacher
+from agent.train import METRIC_FIELDS, Trainer
+
+
+def _short_config(env_steps=800, budget=30, **query):
+    config = task_defaults("toy-reach")
+    return replace(
+        config,
+        run=replace(
+            config.run,
+            env_steps=env_steps,
+            seed_env_steps=200,
+            eval_every_env_steps=400,
+            eval_episodes=1,
+            checkpoint_every_env_steps=400,
+            threads=1,
+        ),
+        query=replace(
+            config.query,
+            budget=budget,
+            queries_per_round=20,
+            first_round_env_step=200,
+            round_every_env_steps=200,
+            **query,
+        ),
+    )
+
+
+def _rows(out: Path) -> list[dict]:
+    return list(csv.DictReader((out / "metrics.csv").open()))
+
+
+def test_budget_rules():
+    budget = PreferenceBudget(total=5)
+    assert budget.grant(10) == 5
+    budget.record_asked(5)
+    with pytest.raises(BudgetExceededError):
+        budget.record_asked(1)
+    for i in range(4):
+        budget.record_answer(Answer(i, Choice.FIRST))
+    assert not budget.spent
+    budget.record_answer(Answer(4, Choice.SKIP))
+    assert budget.spent and budget.labelled == 4 and budget.answered == 5
+    with pytest.raises(BudgetExceededError):
+        budget.record_answer(Answer(5, Choice.FIRST))
+
+
+def test_run_respects_the_budget_switches_to_the_policy_and_logs_everything(tmp_path):
+    config = _short_config()
+    trainer = Trainer(config, tmp_path, TeacherFeedback(make_teacher("oracle", seed=0)))
+    summary = trainer.run()
+    rows = _rows(tmp_path)
+    assert list(rows[0]) == METRIC_FIELDS
+    assert summary["queries_asked"] == 30 and summary["labels_used"] == 30
+    assert max(int(r["queries_asked"]) for r in rows) == 30  # 20 + 10, never more
+    switch = summary["budget_switch_env_step"]
+    assert switch is not None and 400 <= switch <= 500  # second round at env step 400
+    phases = [(int(r["env_step"]), r["phase"]) for r in rows]
+    assert all(phase == "policy" for step, phase in phases if step > switch + 100)
+    assert any(phase == "plan" for _, phase in phases)
+    evals = [r for r in rows if r["eval_success"]]
+    assert len(evals) == 2 and all(0.0 <= float(r["reward_accuracy"]) <= 1.0 for r in evals)
+    assert json.loads((tmp_path / "config.json").read_text())["query"]["budget"] == 30
+    assert (tmp_path / "checkpoint" / "agent.pt").exists()
+    assert len(trainer.agent.labels) == 30
+
+
+def test_resume_continues_without_repeating_or_losing_labels(tmp_path):
+    first = Trainer(
+        _short_config(env_steps=400), tmp_path, TeacherFeedback(make_teacher("oracle", 0))
+    )
+    first.run()
+    labels_before = list(first.agent.labels.query_ids)
+    resumed = Trainer(
+        _short_config(env_steps=800),
+        tmp_path,
+        TeacherFeedback(make_teacher("oracle", 0)),
+        resume=True,
+    )
+    assert resumed.state.env_step == 400
+    assert list(resumed.agent.labels.query_ids) == labels_before
+    assert resumed.buffer.size == first.buffer.size
+    resumed.run()
+    steps = [int(r["env_step"]) for r in _rows(tmp_path)]
+    assert steps == sorted(steps) and len(steps) == len(set(steps)) and steps[-1] == 800
+    ids = resumed.agent.labels.query_ids
+    assert len(ids) == len(set(ids)) == 30
+
+
+def test_skipping_teacher_spends_budget_without_labels(tmp_path):
+    config = _short_config(env_steps=600)
+    trainer = Trainer(config, tmp_path, TeacherFeedback(make_teacher("skip", 0, skip_fraction=1e9)))
+    summary = trainer.run()
+    assert summary["queries_asked"] == 30 and summary["labels_used"] == 0
