@@ -104,6 +104,11 @@ def load_curves() -> dict[tuple[str, str], dict[int, list[tuple[int, float, floa
     return curves
 
 
+def _wall_hours_per_10k(folder: Path) -> float:
+    last = list(csv.DictReader((folder / "metrics.csv").open()))[-1]
+    return float(last["wall_s"]) / max(int(last["env_step"]), 1) * 10_000 / 3600
+
+
 def report(args: argparse.Namespace) -> None:
     import matplotlib
 
@@ -146,21 +151,11 @@ def report(args: argparse.Namespace) -> None:
             ]
             switch = [s["budget_switch_env_step"] for s in summaries if s["budget_switch_env_step"]]
             last_acc = np.mean([points[-1][2] for points in seeds.values() if points])
-            wall = [
-                float(
-                    list(csv.DictReader((run_dir(task, method, s) / "metrics.csv").open()))[-1][
-                        "wall_s"
-                    ]
-                )
-                / max(seeds[s][-1][0], 1)
-                * 10_000
-                / 3600
-                for s in seeds
-                if seeds[s]
-            ]
+            wall = [_wall_hours_per_10k(run_dir(task, method, s)) for s in seeds if seeds[s]]
+            switch_text = str(int(np.mean(switch))) if switch else "–"
             lines.append(
-                f"| {task} | {method} | {len(seeds)} | {max(steps):,} | {at(20_000)} | {at(50_000)} "
-                f"| {at(100_000)} | {last_acc:.3f} | {int(np.mean(switch)) if switch else '–'} "
+                f"| {task} | {method} | {len(seeds)} | {max(steps):,} | {at(20_000)} "
+                f"| {at(50_000)} | {at(100_000)} | {last_acc:.3f} | {switch_text} "
                 f"| {np.mean(wall):.2f} |"
             )
         ax.set_title(task)

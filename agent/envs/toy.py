@@ -1,7 +1,8 @@
 """A tiny point-mass reaching task in pure NumPy with the `PreferenceEnv` interface.
 
-A point with velocity moves in the square [-1, 1]^2 toward a goal drawn at every reset. It steps
-about a hundred times faster than a Meta-World task, so algorithm tests run in seconds.
+A point with velocity moves in the square [-1, 1]^2 toward a goal; it starts at a random place
+every episode. The goal is fixed at GOAL unless `random_goal` (then drawn at every reset). It
+steps about a hundred times faster than a Meta-World task, so algorithm tests run in seconds.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from agent.envs.types import EnvSpec, EpisodeContext, OracleFeedback, StepResult
 
 TOY_EPISODE_ENV_STEPS = 100
 SUCCESS_RADIUS = 0.1
+GOAL = (0.5, 0.5)
 _DT = 0.1
 _DAMPING = 0.5
 
@@ -20,11 +22,16 @@ class ToyReachEnv:
     """Observation (6,): position, velocity, goal. Action (2,): acceleration in [-1, 1]."""
 
     def __init__(
-        self, seed: int, action_repeat: int = 1, max_env_steps: int = TOY_EPISODE_ENV_STEPS
+        self,
+        seed: int,
+        action_repeat: int = 1,
+        max_env_steps: int = TOY_EPISODE_ENV_STEPS,
+        random_goal: bool = False,
     ) -> None:
         if max_env_steps < 1 or action_repeat < 1:
             raise ValueError("max_env_steps and action_repeat must be >= 1")
         self._rng = np.random.default_rng(seed)
+        self._random_goal = random_goal
         self.spec = EnvSpec(
             task="toy-reach",
             obs_dim=6,
@@ -46,7 +53,7 @@ class ToyReachEnv:
         return np.concatenate([self._pos, self._vel, self._goal])
 
     def reset(self) -> np.ndarray:
-        self._goal = self._rng.uniform(-0.8, 0.8, size=2)
+        self._goal = self._rng.uniform(-0.8, 0.8, size=2) if self._random_goal else np.array(GOAL)
         self._pos = self._rng.uniform(-0.8, 0.8, size=2)
         self._vel = np.zeros(2)
         self._episode += 1

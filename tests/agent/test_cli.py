@@ -58,3 +58,31 @@ def test_demo_renders_two_playable_mp4_clips(tmp_path):
     for clip in clips:
         assert str(clip.resolve()) in done.stdout
         assert decode_clip(clip).shape == (50, 224, 224, 3)
+
+
+def test_train_runs_on_a_metaworld_task_and_writes_its_files(tmp_path):
+    import csv
+    import json
+
+    out = tmp_path / "run"
+    done = _ubp2(
+        "train", "--task", "door-close", "--size", "tiny", "--env-steps", "600",
+        "--seed-env-steps", "300", "--first-round-env-step", "300", "--round-every-env-steps",
+        "200", "--budget", "15", "--queries-per-round", "10", "--eval-every-env-steps", "600",
+        "--threads", "1", "--no-compile", "--no-progress", "--out", str(out),
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["queries_asked"] == 15 and summary["env_steps"] == 600
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [int(r["env_step"]) for r in rows] == [500, 600]
+    assert rows[-1]["eval_success"] != "" and 0 <= float(rows[-1]["reward_accuracy"]) <= 1
+    config = json.loads((out / "config.json").read_text())
+    assert config["run"]["task"] == "door-close-v3" and config["run"]["action_repeat"] == 2
+
+
+def test_train_rejects_an_unknown_method_in_one_line(tmp_path):
+    done = _ubp2("train", "--task", "toy-reach", "--method", "magic", cwd=tmp_path)
+    assert done.returncode == 2
+    assert done.stderr.count("\n") == 1 and "ubp2, mbp" in done.stderr
