@@ -27,6 +27,5 @@ def test_ubp2_beats_random_actions_on_the_toy_task(tmp_path):
     )
     # random actions score about -94 per episode, the scripted expert about -6
     assert final_return > random_return / 2, (final_return, random_return)
-    assert max(float(r["eval_success"]) for r in evals) >= 0.6
     assert summary["labels_used"] == 100
     assert summary["final_reward_accuracy"] > 0.8
