@@ -19,14 +19,13 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+from docs_section import write_section
+
 from agent.envs import PAPER_TASKS, make_env
 from agent.envs.experts import expert_policy, random_policy
 from agent.envs.rollout import run_episode
 from agent.render import RenderConfig, encode_clip, make_renderer
 
-ROOT = Path(__file__).resolve().parents[1]
-DOC = ROOT / "docs" / "benchmarks.md"
-BEGIN, END = "<!-- bench_env_render:begin -->", "<!-- bench_env_render:end -->"
 SEGMENT = 50
 
 
@@ -78,7 +77,7 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=list(PAPER_TASKS))
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--env-steps", type=int, default=3000)
-    parser.add_argument("--write-docs", action="store_true", help=f"update {DOC.name}")
+    parser.add_argument("--write-docs", action="store_true", help="update docs/benchmarks.md")
     args = parser.parse_args()
     default = RenderConfig()
     lines = [
@@ -116,11 +115,8 @@ def main() -> None:
     text = "\n".join(lines)
     print(text)
     if args.write_docs:
-        doc = DOC.read_text()
-        head, rest = doc.split(BEGIN)
-        _, tail = rest.split(END)
         command = "`.venv/bin/python benchmarks/bench_env_render.py --write-docs`"
-        DOC.write_text(f"{head}{BEGIN}\nCommand: {command}\n\n{text}\n{END}{tail}")
+        write_section("bench_env_render", f"Command: {command}", text)
 
 
 if __name__ == "__main__":

@@ -22,12 +22,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from docs_section import write_section
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "learning"
-DOC = ROOT / "docs" / "benchmarks.md"
 PLOT = ROOT / "docs" / "img" / "learning.png"
-BEGIN, END = "<!-- learning:begin -->", "<!-- learning:end -->"
 UBP2 = ROOT / ".venv" / "bin" / "ubp2"
 
 # Budgets per task (RUNE's smaller setting where it has one) and queries per round.
@@ -171,11 +170,8 @@ def report(args: argparse.Namespace) -> None:
     text = "\n".join(lines)
     print(text)
     if args.write_docs:
-        doc = DOC.read_text()
-        head, rest = doc.split(BEGIN)
-        _, tail = rest.split(END)
         cmd = "`.venv/bin/python benchmarks/learning.py run` then `... report --write-docs`"
-        DOC.write_text(f"{head}{BEGIN}\nCommands: {cmd}\n\n{text}\n{END}{tail}")
+        write_section("learning", f"Commands: {cmd}", text)
 
 
 def main() -> None:

@@ -17,10 +17,10 @@ import platform
 import statistics
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import torch
+from docs_section import write_section
 from torch.utils.flop_counter import FlopCounterMode
 
 from agent.core.agent import UBP2Agent
@@ -29,9 +29,6 @@ from agent.core.config import AgentConfig, apply_size
 from agent.envs.types import EpisodeContext, OracleFeedback, StepResult
 from agent.preferences import Answer, Choice, QueryPair, Segment
 
-ROOT = Path(__file__).resolve().parents[1]
-DOC = ROOT / "docs" / "benchmarks.md"
-BEGIN, END = "<!-- plan_speed:begin -->", "<!-- plan_speed:end -->"
 OBS, ACT, SNAP = 39, 4, 27
 
 
@@ -127,11 +124,8 @@ def main() -> None:
     text = "\n".join(lines)
     print(text)
     if args.write_docs:
-        doc = DOC.read_text()
-        head, rest = doc.split(BEGIN)
-        _, tail = rest.split(END)
         command = "`.venv/bin/python benchmarks/plan_speed.py --write-docs`"
-        DOC.write_text(f"{head}{BEGIN}\nCommand: {command}\n\n{text}\n{END}{tail}")
+        write_section("plan_speed", f"Command: {command}", text)
 
 
 if __name__ == "__main__":

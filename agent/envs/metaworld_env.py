@@ -19,7 +19,8 @@ import warnings
 import mujoco
 import numpy as np
 
-from agent.envs.types import EnvSpec, EpisodeContext, OracleFeedback, StepResult
+from agent.envs.base import RepeatedActionEnv
+from agent.envs.types import EnvSpec, EpisodeContext
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +62,7 @@ def restore_snapshot(model: mujoco.MjModel, data: mujoco.MjData, snapshot: np.nd
     mujoco.mj_forward(model, data)
 
 
-class MetaWorldEnv:
+class MetaWorldEnv(RepeatedActionEnv):
     """One Meta-World v3 task, goal observable, 39-dim observations, 4-dim actions."""
 
     def __init__(
@@ -75,6 +76,7 @@ class MetaWorldEnv:
             raise ValueError(f"max_env_steps must be in [1, {EPISODE_ENV_STEPS}]")
         if action_repeat < 1:
             raise ValueError("action_repeat must be >= 1")
+        super().__init__()
         self._env = make_metaworld_task(task, seed)
         self.model: mujoco.MjModel = self._env.model
         self.data: mujoco.MjData = self._env.data
@@ -86,57 +88,25 @@ class MetaWorldEnv:
             max_env_steps=max_env_steps,
             snapshot_dim=int(mujoco.mj_stateSize(self.model, SNAPSHOT_SPEC)),
         )
-        self._episode = -1
-        self._episode_env_steps = 0
-        self._total_env_steps = 0
-        self._total_agent_steps = 0
         self._context: EpisodeContext | None = None
-        self._needs_reset = True
 
-    def reset(self) -> np.ndarray:
+    def _start_episode(self) -> np.ndarray:
         obs, _ = self._env.reset()
         # Meta-World's reset ends with raw simulation steps; make positions match the state so a
         # snapshot taken now re-renders to the same picture. This changes no state variable.
         mujoco.mj_forward(self.model, self.data)
-        self._episode += 1
-        self._episode_env_steps = 0
-        self._needs_reset = False
         self._context = EpisodeContext(
-            episode=self._episode,
+            episode=self._episode + 1,
             arrays={
                 name: np.array(getattr(self.model, name), dtype=np.float64)
                 for name in CONTEXT_FIELDS
             },
         )
-        return np.asarray(obs, dtype=np.float64)
+        return obs
 
-    def step(self, action: np.ndarray) -> StepResult:
-        if self._needs_reset:
-            raise RuntimeError("call reset() first: the episode has ended or not started")
-        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        if action.shape != (self.spec.action_dim,):
-            raise ValueError(f"action shape {action.shape} != ({self.spec.action_dim},)")
-        true_reward = 0.0
-        success = False
-        taken = 0
-        obs = None
-        while taken < self.spec.action_repeat and self._episode_env_steps < self.spec.max_env_steps:
-            obs, reward, _terminated, _truncated, info = self._env.step(action)
-            true_reward += float(reward)
-            success = success or bool(info["success"])
-            taken += 1
-            self._episode_env_steps += 1
-        self._total_env_steps += taken
-        self._total_agent_steps += 1
-        truncated = self._episode_env_steps >= self.spec.max_env_steps
-        self._needs_reset = truncated
-        return StepResult(
-            obs=np.asarray(obs, dtype=np.float64),
-            truncated=truncated,
-            env_steps=taken,
-            snapshot=self.snapshot(),
-            oracle=OracleFeedback(true_reward=true_reward, success=success),
-        )
+    def _env_step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        obs, reward, _terminated, _truncated, info = self._env.step(action)
+        return obs, float(reward), bool(info["success"])
 
     def snapshot(self) -> np.ndarray:
         state = np.empty(self.spec.snapshot_dim, dtype=np.float64)
@@ -148,18 +118,6 @@ class MetaWorldEnv:
         if self._context is None:
             raise RuntimeError("call reset() first")
         return self._context
-
-    @property
-    def episode_env_steps(self) -> int:
-        return self._episode_env_steps
-
-    @property
-    def total_env_steps(self) -> int:
-        return self._total_env_steps
-
-    @property
-    def total_agent_steps(self) -> int:
-        return self._total_agent_steps
 
     def close(self) -> None:
         self._env.close()
