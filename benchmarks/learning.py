@@ -99,7 +99,8 @@ def load_curves() -> dict[tuple[str, str], dict[int, list[tuple[int, float, floa
             (int(r["env_step"]), float(r["eval_success"]), float(r["reward_accuracy"]))
             for r in rows
         ]
-        curves.setdefault((task, method), {})[seed] = points
+        if points:  # a run that has not evaluated yet has nothing to show
+            curves.setdefault((task, method), {})[seed] = points
     return curves
 
 
