@@ -120,17 +120,13 @@ class RenderConfig:
 
 def check_encoder(codec: str) -> None:
     """Raise ConfigError if the FFmpeg inside PyAV cannot encode `codec`."""
-    import av
-
     encoder = VIDEO_CODECS[codec][0]
-    try:
-        av.codec.Codec(encoder, "w")
-    except Exception as exc:  # PyAV raises UnknownCodecError; older builds raise ValueError
+    if not _has_encoder(encoder):
         usable = [name for name, (enc, _, _) in VIDEO_CODECS.items() if _has_encoder(enc)]
         raise ConfigError(
             f"video codec {codec!r} needs the FFmpeg encoder {encoder}, which this FFmpeg lacks; "
             f"usable here: {', '.join(usable) or 'none'}"
-        ) from exc
+        )
 
 
 def _has_encoder(encoder: str) -> bool:
@@ -138,7 +134,7 @@ def _has_encoder(encoder: str) -> bool:
 
     try:
         av.codec.Codec(encoder, "w")
-    except Exception:
+    except Exception:  # PyAV raises UnknownCodecError; older builds raise ValueError
         return False
     return True
 

@@ -6,8 +6,8 @@ Knows nothing about HTTP, files or the command line.
 
 from __future__ import annotations
 
+import contextlib
 import copy
-import time
 
 import numpy as np
 import torch
@@ -16,11 +16,17 @@ import torch.nn.functional as F
 from agent.core.bonus import Betas, BonusTuner
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig
-from agent.core.planner import OptimisticMPPI, autocast
-from agent.core.queries import select_queries
+from agent.core.planner import OptimisticMPPI
+from agent.core.queries import disagreement_score, select_queries
 from agent.core.reward_learning import LabelledPairs, bradley_terry_loss
+from agent.core.uncertainty import preference_probabilities
 from agent.core.world_model import WorldModel
 from agent.preferences import QueryPair, Segment
+
+
+def autocast(enabled: bool):
+    """bf16 autocast on CPU, or nothing."""
+    return torch.autocast("cpu", dtype=torch.bfloat16) if enabled else contextlib.nullcontext()
 
 
 class RunningScale:
@@ -50,6 +56,7 @@ class UBP2Agent:
         self.rng = np.random.default_rng(seed)
         self.model = WorldModel(obs_dim, action_dim, config.model)
         groups = self.model.parameter_groups()
+        self._model_params = groups["model"]
         self.optim = torch.optim.Adam(groups["model"], lr=config.optim.lr)
         self.pi_optim = torch.optim.Adam(groups["policy"], lr=config.optim.lr, eps=1e-5)
         # The planner runs forward passes only: give it a bf16 copy of the model (native bf16
@@ -96,10 +103,13 @@ class UBP2Agent:
         self.planner.reset()
 
     # --- learning -----------------------------------------------------------------------
-    def _segment_member_returns(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    def _segment_member_returns(
+        self, obs: torch.Tensor, actions: torch.Tensor, detach_latent: bool = False
+    ) -> torch.Tensor:
         """Segments obs (M, T, D), actions (M, T, A) -> member returns (K_r, M)."""
         m, t, _ = obs.shape
-        z = self.model.encode(obs.reshape(m * t, -1))
+        with torch.no_grad() if detach_latent else contextlib.nullcontext():
+            z = self.model.encode(obs.reshape(m * t, -1))
         rewards = self.model.reward(z, actions.reshape(m * t, -1)).float()  # (K_r, M*T)
         return rewards.view(-1, m, t).sum(dim=-1)
 
@@ -110,15 +120,10 @@ class UBP2Agent:
         length = self.labels.length
         starts = np.concatenate([first[idx], second[idx]])
         obs, actions = buffer.segment_arrays(starts, length)
-        obs_t, act_t = torch.as_tensor(obs), torch.as_tensor(actions)
         m = len(idx)
-        if detach_latent:
-            with torch.no_grad():
-                z = self.model.encode(obs_t.reshape(2 * m * length, -1))
-            rewards = self.model.reward(z, act_t.reshape(2 * m * length, -1)).float()
-            returns = rewards.view(-1, 2 * m, length).sum(-1)
-        else:
-            returns = self._segment_member_returns(obs_t, act_t)
+        returns = self._segment_member_returns(
+            torch.as_tensor(obs), torch.as_tensor(actions), detach_latent
+        )
         target = torch.as_tensor(targets[idx])
         loss = bradley_terry_loss(
             returns[:, :m], returns[:, m:], target, torch.as_tensor(counts[:, idx])
@@ -178,9 +183,7 @@ class UBP2Agent:
                 total = total + o.reward_coef * reward_loss
         self.optim.zero_grad(set_to_none=True)
         total.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(
-            self.optim.param_groups[0]["params"], o.grad_clip
-        )
+        grad_norm = torch.nn.utils.clip_grad_norm_(self._model_params, o.grad_clip)
         self.optim.step()
         pi_loss, entropy = self._update_policy(zs.detach(), horizon)
         model.update_targets(o.tau)
@@ -212,7 +215,7 @@ class UBP2Agent:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.pi_optim.param_groups[0]["params"], o.grad_clip)
         self.pi_optim.step()
-        for p in self.model.parameter_groups()["model"]:
+        for p in self._model_params:
             p.grad = None  # Q received gradients through the policy loss; they are not used
         return loss.item(), -log_prob.float().mean().item()
 
@@ -276,7 +279,7 @@ class UBP2Agent:
         returns = self.segment_returns(buffer, starts, length)
         r0, r1 = returns[:, :candidates], returns[:, candidates:]
         chosen, scores = select_queries(q.method, r0, r1, count, self.rng, q.promise_weight)
-        spread = torch.sigmoid(r1 - r0).std(dim=0).numpy()
+        spread = disagreement_score(preference_probabilities(r0, r1)).numpy()
         return [
             QueryPair(
                 query_id=first_query_id + j,
@@ -295,10 +298,9 @@ class UBP2Agent:
         """Agreement of the ensemble-mean reward with the true reward on pairs (ties excluded)."""
         if len(first) == 0:
             return float("nan")
-        predicted = (
-            self.segment_returns(buffer, np.concatenate([first, second]), length).mean(0).numpy()
-        )
-        true = buffer.oracle_segment_returns(np.concatenate([first, second]), length)
+        starts = np.concatenate([first, second])
+        predicted = self.segment_returns(buffer, starts, length).mean(0).numpy()
+        true = buffer.oracle_segment_returns(starts, length)
         m = len(first)
         true_diff, pred_diff = true[m:] - true[:m], predicted[m:] - predicted[:m]
         decided = np.abs(true_diff) > 1e-6
@@ -333,10 +335,3 @@ class UBP2Agent:
     @property
     def betas(self) -> Betas:
         return self.last_betas
-
-
-def timed(fn, *args, **kwargs):
-    """Call fn and return (result, milliseconds)."""
-    start = time.perf_counter()
-    out = fn(*args, **kwargs)
-    return out, (time.perf_counter() - start) * 1000.0

@@ -9,7 +9,6 @@ return up to step t over the population-mean candidate (agent/core/uncertainty.p
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,10 +29,6 @@ class TrajectoryScores:
     bonus_r: torch.Tensor
     bonus_d: torch.Tensor
     bonus_v: torch.Tensor
-
-
-def autocast(enabled: bool):
-    return torch.autocast("cpu", dtype=torch.bfloat16) if enabled else contextlib.nullcontext()
 
 
 class OptimisticMPPI:

@@ -39,6 +39,7 @@ class LabelledPairs:
         self.counts: list[np.ndarray] = []
         self.query_ids: list[int] = []
         self.length = 0
+        self._arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self.targets)
@@ -64,15 +65,19 @@ class LabelledPairs:
         return True
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """first starts (M,), second starts (M,), targets (M,), bootstrap counts (K, M)."""
-        return (
-            np.asarray(self.first, np.int64),
-            np.asarray(self.second, np.int64),
-            np.asarray(self.targets, np.float32),
-            np.stack(self.counts, axis=1)
-            if self.counts
-            else np.zeros((self.members, 0), np.float32),
-        )
+        """first starts (M,), second starts (M,), targets (M,), bootstrap counts (K, M).
+
+        Built once per new label (every joint update reads them)."""
+        if self._arrays is None or len(self._arrays[2]) != len(self.targets):
+            self._arrays = (
+                np.asarray(self.first, np.int64),
+                np.asarray(self.second, np.int64),
+                np.asarray(self.targets, np.float32),
+                np.stack(self.counts, axis=1)
+                if self.counts
+                else np.zeros((self.members, 0), np.float32),
+            )
+        return self._arrays
 
     def state_dict(self) -> dict:
         return {
@@ -91,4 +96,5 @@ class LabelledPairs:
         self.counts = [np.asarray(c, np.float32) for c in state["counts"]]
         self.query_ids = list(state["query_ids"])
         self.length = state["length"]
+        self._arrays = None
         self._rng.bit_generator.state = state["rng"]
