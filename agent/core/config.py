@@ -2,7 +2,8 @@
 
 Step units are named in each field: *agent steps* are decisions, *environment steps* are
 simulator steps (agent steps × action repeat). CPU defaults were chosen from measurements
-(docs/benchmarks.md): SiLU instead of Mish, latent 64 and MLP 256, bf16 autocast.
+(docs/benchmarks.md): SiLU instead of Mish, latent 64 and MLP 192, 4 MPPI iterations, batch 128, a
+bf16 planning copy with compiled scoring.
 """
 
 from __future__ import annotations
