@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from agent.errors import ConfigError
+from backend.cli import ServiceCommandError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -235,6 +236,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train_options(train)
     train.set_defaults(run=_cmd_train)
 
+    from backend.cli import add_commands
+
+    add_commands(sub)
+
     demo = sub.add_parser("demo", help="the main job; for now: render a sample clip pair")
     _add_render_options(demo)
     demo.set_defaults(run=_cmd_render_pair)
@@ -250,7 +255,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     try:
         return int(args.run(args))
-    except ConfigError as exc:
+    except (ConfigError, ServiceCommandError) as exc:
         print(f"ubp2: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

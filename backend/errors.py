@@ -1,0 +1,14 @@
+"""Validation errors as one sentence a person can read."""
+
+from __future__ import annotations
+
+
+def describe(errors) -> str:
+    parts = []
+    for err in errors:
+        if err.get("type") == "json_invalid":
+            parts.append("the body is not valid JSON")
+            continue
+        where = ".".join(str(p) for p in err.get("loc", ()) if p != "body") or "body"
+        parts.append(f"{where}: {err.get('msg', 'invalid')}")
+    return "; ".join(parts)

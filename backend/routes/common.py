@@ -1,0 +1,96 @@
+"""Shared pieces of the routes: the engine, experiment lookup, building a pair's view."""
+
+from __future__ import annotations
+
+from fastapi import HTTPException, Request, status
+from sqlalchemy import Connection, select
+
+from backend import queue, schemas
+from backend.models import Experiment, Pair
+from backend.security import Principal, clip_url
+
+
+def engine(request: Request):
+    return request.app.state.engine
+
+
+def settings(request: Request):
+    return request.app.state.settings
+
+
+def experiment_or_404(conn: Connection, experiment_id: int, principal: Principal | None = None):
+    """The experiment; an agent sees only its own."""
+    row = conn.execute(select(Experiment).where(Experiment.id == experiment_id)).first()
+    if row is None or (
+        principal is not None and principal.role == "agent" and row.owner_id != principal.id
+    ):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"There is no experiment {experiment_id}.")
+    return row
+
+
+def experiment_out(row: Experiment) -> schemas.ExperimentOut:
+    return schemas.ExperimentOut.model_validate(row, from_attributes=True)
+
+
+def pair_view(conn: Connection, request: Request, held: queue.Held) -> schemas.PairView:
+    pair = conn.execute(
+        select(Pair.id, Pair.experiment_id, Pair.clip_a_id, Pair.clip_b_id).where(
+            Pair.id == held.pair_id
+        )
+    ).one()
+    exp = conn.execute(
+        select(Experiment.id, Experiment.name, Experiment.task, Experiment.description).where(
+            Experiment.id == pair.experiment_id
+        )
+    ).one()
+    clips = queue.clip_rows(conn, [pair.clip_a_id, pair.clip_b_id])
+    key = request.app.state.signing_key
+    ttl = request.app.state.settings.clip_url_ttl_seconds
+
+    def view(clip) -> schemas.ClipView:
+        return schemas.ClipView(
+            clip_id=clip.id,
+            url=clip_url(key, clip.id, ttl),
+            duration_s=clip.duration_s,
+            frame_count=clip.frame_count,
+            fps=clip.fps,
+            width=clip.width,
+            height=clip.height,
+            env_step_start=clip.env_step_start,
+        )
+
+    a, b = clips[pair.clip_a_id], clips[pair.clip_b_id]
+    left, right = (b, a) if held.swapped else (a, b)
+    return schemas.PairView(
+        pair_id=pair.id,
+        lease_id=held.lease_id,
+        lease_expires=held.expires,
+        experiment=schemas.ExperimentBrief(
+            id=exp.id, name=exp.name, task=exp.task, description=exp.description
+        ),
+        left=view(left),
+        right=view(right),
+    )
+
+
+def label_out(row, duplicate: bool = False) -> schemas.LabelOut:
+    return schemas.LabelOut(
+        id=row.id,
+        pair_id=row.pair_id,
+        submission_id=row.submission_id,
+        choice=row.choice,
+        preference=row.preference,
+        left_clip_id=row.left_clip_id,
+        right_clip_id=row.right_clip_id,
+        answer_ms=row.answer_ms,
+        created_at=row.created_at,
+        final_at=row.final_at,
+        undone_at=row.undone_at,
+        duplicate=duplicate,
+    )
+
+
+def conflict(exc: Exception) -> HTTPException:
+    if isinstance(exc, queue.NotFoundError):
+        return HTTPException(status.HTTP_404_NOT_FOUND, str(exc))
+    return HTTPException(status.HTTP_409_CONFLICT, str(exc))

@@ -1,0 +1,129 @@
+"""Researchers' routes: accounts, experiments, statistics, the agent's metrics, exports."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, HTTPException, Request, status
+from fastapi.responses import Response, StreamingResponse
+from sqlalchemy import select, update
+
+from backend import db, schemas, stats
+from backend.accounts import AccountError, create_account
+from backend.models import Annotator, Experiment, Metric
+from backend.routes.common import engine, experiment_or_404, experiment_out
+from backend.security import Principal, requires
+
+router = APIRouter(prefix="/api/researcher", tags=["researcher"])
+Researcher = Annotated[Principal, Depends(requires("researcher"))]
+
+
+@router.get("/annotators", response_model=list[schemas.AnnotatorOut])
+async def list_annotators(request: Request, who: Researcher):
+    with db.read(engine(request)) as conn:
+        rows = conn.execute(select(Annotator).order_by(Annotator.id)).all()
+        return [schemas.AnnotatorOut.model_validate(r, from_attributes=True) for r in rows]
+
+
+@router.post(
+    "/annotators",
+    response_model=schemas.AnnotatorCreated,
+    status_code=status.HTTP_201_CREATED,
+    summary="Create an account; its token is in this answer only",
+)
+async def create_annotator(body: schemas.AnnotatorCreate, request: Request, who: Researcher):
+    with db.write(engine(request)) as conn:
+        try:
+            token = create_account(conn, body.name, body.role)
+        except AccountError as exc:
+            raise HTTPException(
+                status.HTTP_409_CONFLICT, f"The name {body.name!r} is taken."
+            ) from exc
+        row = conn.execute(select(Annotator).where(Annotator.name == body.name)).one()
+    out = schemas.AnnotatorOut.model_validate(row, from_attributes=True)
+    return schemas.AnnotatorCreated(**out.model_dump(), token=token)
+
+
+@router.patch("/annotators/{annotator_id}", response_model=schemas.AnnotatorOut)
+async def update_annotator(
+    annotator_id: int, body: schemas.AnnotatorUpdate, request: Request, who: Researcher
+):
+    with db.write(engine(request)) as conn:
+        result = conn.execute(
+            update(Annotator).where(Annotator.id == annotator_id).values(active=body.active)
+        )
+        if not result.rowcount:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, f"There is no account {annotator_id}.")
+        row = conn.execute(select(Annotator).where(Annotator.id == annotator_id)).one()
+    request.app.state.tokens.clear()
+    return schemas.AnnotatorOut.model_validate(row, from_attributes=True)
+
+
+@router.get("/experiments", response_model=list[schemas.ExperimentOut])
+async def list_experiments(request: Request, who: Researcher):
+    with db.read(engine(request)) as conn:
+        rows = conn.execute(select(Experiment).order_by(Experiment.id)).all()
+        return [experiment_out(r) for r in rows]
+
+
+@router.patch("/experiments/{experiment_id}", response_model=schemas.ExperimentOut)
+async def update_experiment(
+    experiment_id: int, body: schemas.ExperimentUpdate, request: Request, who: Researcher
+):
+    with db.write(engine(request)) as conn:
+        experiment_or_404(conn, experiment_id)
+        changes = body.model_dump(exclude_none=True)
+        if changes:
+            conn.execute(update(Experiment).where(Experiment.id == experiment_id).values(**changes))
+        return experiment_out(experiment_or_404(conn, experiment_id))
+
+
+@router.get("/experiments/{experiment_id}/stats", response_model=schemas.StatsOut)
+async def experiment_stats(experiment_id: int, request: Request, who: Researcher):
+    with db.read(engine(request)) as conn:
+        exp = experiment_or_404(conn, experiment_id)
+        return schemas.StatsOut(experiment=experiment_out(exp), **stats.experiment_stats(conn, exp))
+
+
+@router.get("/experiments/{experiment_id}/metrics", response_model=list[schemas.MetricRecord])
+async def experiment_metrics(experiment_id: int, request: Request, who: Researcher):
+    with db.read(engine(request)) as conn:
+        experiment_or_404(conn, experiment_id)
+        rows = conn.execute(
+            select(Metric.env_step, Metric.data, Metric.created_at)
+            .where(Metric.experiment_id == experiment_id)
+            .order_by(Metric.env_step, Metric.id)
+        ).all()
+    return [schemas.MetricRecord(env_step=s, data=d, created_at=t) for s, d, t in rows]
+
+
+@router.get(
+    "/experiments/{experiment_id}/labels.jsonl",
+    summary="Every label with its provenance, one JSON object per line",
+    response_class=StreamingResponse,
+)
+async def export_jsonl(experiment_id: int, request: Request, who: Researcher):
+    with db.read(engine(request)) as conn:
+        exp = experiment_or_404(conn, experiment_id)
+        rows = list(stats.export_rows(conn, exp))
+    return StreamingResponse(
+        stats.to_jsonl(rows),
+        media_type="application/x-ndjson",
+        headers={"Content-Disposition": f'attachment; filename="{exp.name}-labels.jsonl"'},
+    )
+
+
+@router.get(
+    "/experiments/{experiment_id}/labels.parquet",
+    summary="Every label with its provenance, as a Parquet file",
+    response_class=Response,
+)
+async def export_parquet(experiment_id: int, request: Request, who: Researcher):
+    with db.read(engine(request)) as conn:
+        exp = experiment_or_404(conn, experiment_id)
+        rows = list(stats.export_rows(conn, exp))
+    return Response(
+        stats.to_parquet(rows),
+        media_type="application/vnd.apache.parquet",
+        headers={"Content-Disposition": f'attachment; filename="{exp.name}-labels.parquet"'},
+    )
