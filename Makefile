@@ -2,20 +2,25 @@
 VENV ?= .venv
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test test-slow lint bench clean
+.PHONY: setup setup-test demo test test-slow lint bench clean
 
 setup:
 	./scripts/setup.sh
 
+setup-test:
+	./scripts/setup.sh --test
+
 demo: setup
 	$(VENV)/bin/ubp2 demo
 
-test: setup
+# UBP2_REQUIRE_POSTGRES / UBP2_REQUIRE_CHROMIUM: fail, not skip, when the server or the browser
+# is missing, so CI proves the PostgreSQL URL and the pages rather than passing without them.
+test: setup-test
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
-	$(VENV)/bin/python -m pytest $(PYTEST_ARGS)
+	UBP2_REQUIRE_POSTGRES=1 UBP2_REQUIRE_CHROMIUM=1 $(VENV)/bin/python -m pytest $(PYTEST_ARGS)
 
-test-slow: setup
+test-slow: setup-test
 	$(VENV)/bin/python -m pytest -m slow $(PYTEST_ARGS)
 
 lint: setup

@@ -149,7 +149,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             detail = "This address does not accept that method."
         return JSONResponse({"detail": detail}, status_code=exc.status_code, headers=exc.headers)
 
-    from backend.routes import agent, annotator, clips, public, researcher
+    from backend.routes import agent, annotator, clips, pages, public, researcher
 
     for router in (
         public.router,
@@ -158,6 +158,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         annotator.teacher_router,
         researcher.router,
         clips.router,
+        pages.router,
     ):
         app.include_router(router)
     if (FRONTEND_DIR / "static").is_dir():

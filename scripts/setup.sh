@@ -2,15 +2,29 @@
 # Set up everything this project needs on a fresh Debian machine (Python 3.11, no GPU).
 # Safe to re-run: each step is skipped when it is already done.
 #
+#   scripts/setup.sh          what the demo needs
+#   scripts/setup.sh --test   also what the tests need
+#
 # Debian packages (installed only if missing; needs root or sudo):
 #   libegl1, libgl1-mesa-dri  - EGL and Mesa's software rasteriser: MuJoCo renders clips
 #                               offscreen through them (MUJOCO_GL=egl) on machines with no GPU.
+#   nodejs, npm               - install the pages' JavaScript packages (frontend/package.json).
+#   with --test: postgresql   - the service tests also run against a real PostgreSQL server;
+#                chromium     - the page tests drive it headless through Playwright.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PYTHON="${PYTHON:-python3}"
 VENV="${VENV:-.venv}"
 DEBIAN_PACKAGES=(libegl1 libgl1-mesa-dri)
+TEST_DEBIAN_PACKAGES=(postgresql chromium)
+WITH_TESTS=0
+for arg in "$@"; do
+    case "$arg" in
+        --test) WITH_TESTS=1 ;;
+        *) echo "usage: $0 [--test]" >&2; exit 2 ;;
+    esac
+done
 
 log() { printf '[setup] %s\n' "$*" >&2; }
 
@@ -32,7 +46,19 @@ install_debian_packages() {
 }
 
 if command -v dpkg-query >/dev/null; then
-    install_debian_packages "${DEBIAN_PACKAGES[@]}"
+    wanted=("${DEBIAN_PACKAGES[@]}")
+    command -v npm >/dev/null || wanted+=(nodejs npm)
+    if [ "$WITH_TESTS" = 1 ]; then wanted+=("${TEST_DEBIAN_PACKAGES[@]}"); fi
+    install_debian_packages "${wanted[@]}"
+fi
+
+# The pages' JavaScript packages (served by the service itself; no CDN).
+if [ -f frontend/package.json ]; then
+    if [ ! -d frontend/node_modules ] || [ frontend/package-lock.json -nt frontend/node_modules ]; then
+        log "installing the pages' JavaScript packages (npm ci)"
+        (cd frontend && npm ci --no-audit --no-fund --loglevel=error)
+        touch frontend/node_modules
+    fi
 fi
 
 "$PYTHON" - <<'PY'
