@@ -405,7 +405,7 @@ def undo_label(
 def feed(conn: Connection, experiment_id: int, after: int, limit: int):
     """Final labels after `after`, in id order, stopping at the first label still inside its
     undo window (so the cursor never passes a label the agent has not seen). Undone labels are
-    passed over. Returns (rows, cursor, waiting_final, next_final_at)."""
+    passed over. Returns (rows, cursor, held back, when the first held-back one is final)."""
     now = time.time()
     rows = conn.execute(
         select(
@@ -426,12 +426,12 @@ def feed(conn: Connection, experiment_id: int, after: int, limit: int):
         .limit(limit)
     ).all()
     out, cursor, waiting, next_final = [], after, 0, None
-    for row in rows:
+    for i, row in enumerate(rows):
         if row.undone_at is not None:  # undone is final too: pass over it
             cursor = row.id
             continue
         if row.final_at > now:
-            waiting = sum(1 for r in rows if r.undone_at is None and r.final_at > now)
+            waiting = sum(1 for r in rows[i:] if r.undone_at is None)
             next_final = row.final_at
             break
         out.append(row)

@@ -283,7 +283,9 @@ class FeedLabel(BaseModel):
 class FeedOut(BaseModel):
     labels: list[FeedLabel]
     cursor: int = Field(description="pass as `after` next time")
-    waiting_final: int = Field(description="labels still inside their undo window")
+    waiting_final: int = Field(
+        description="labels held back: inside their undo window, or after one that is"
+    )
 
 
 class MetricsBatch(Strict):

@@ -331,7 +331,7 @@ async def label_feed(
         with db.read(eng) as conn:
             rows, cursor, waiting, next_final = queue.feed(conn, experiment_id, after, limit)
         left = deadline - time.monotonic()
-        if rows or cursor != after or left <= 0:
+        if rows or left <= 0:
             break
         pause = 0.25 if next_final is None else max(0.01, min(0.25, next_final - time.time()))
         await asyncio.sleep(min(pause, left))
