@@ -38,8 +38,9 @@ def _heavy_modules_loaded_by(statement: str, candidates: set[str]) -> list[str]:
     return [m for m in done.stdout.strip().split(",") if m]
 
 
-def test_importing_backend_loads_no_heavy_module():
-    assert _heavy_modules_loaded_by("import backend", FORBIDDEN_IN_BACKEND) == []
+def test_the_service_loads_no_heavy_module():
+    statement = "from backend.app import create_app; create_app(); import backend.__main__"
+    assert _heavy_modules_loaded_by(statement, FORBIDDEN_IN_BACKEND) == []
 
 
 def test_cli_imports_nothing_heavy_until_a_command_needs_it():
