@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 import sqlite3
@@ -15,6 +16,7 @@ import pytest
 
 from tests.service_helpers import Service
 
+log = logging.getLogger("ubp2.tests.frontend")
 CHROMIUM = Path("/usr/bin/chromium")
 ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
 VIEWPORT = {"width": 1366, "height": 768}
@@ -114,6 +116,27 @@ def page(context):
     page.on("pageerror", lambda exc: errors.append(str(exc)))
     yield page
     assert not errors, f"JavaScript errors on the page: {errors}"
+
+
+FIGURES: dict[str, str] = {}
+
+
+@pytest.fixture
+def report_figure():
+    """`report_figure(name, text)`: a measured figure, shown in pytest's closing summary."""
+
+    def report(name: str, text: str) -> None:
+        FIGURES[name] = text
+        log.info("%s: %s", name, text)
+
+    return report
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    if FIGURES:
+        terminalreporter.section("frontend figures")
+        for name, text in FIGURES.items():
+            terminalreporter.write_line(f"{name}: {text}")
 
 
 def screenshot(page, name: str) -> Path:
