@@ -66,6 +66,7 @@ const session = {
   online: true,
   answeredHere: 0,
   lastHour: null,
+  undoUntil: 0, // performance.now() after which the last stored label is final
 };
 
 // --- signing in ----------------------------------------------------------------------------
@@ -265,6 +266,7 @@ function renderPair(pair) {
 
 
 function renderPosition({ frame, frameCount, playing }) {
+  renderUndo();
   $("play").firstChild.textContent = playing ? "Pause " : "Play ";
   const pair = player.active?.pair;
   if (!pair || frame === lastFrame) return;
@@ -333,9 +335,10 @@ function sendAnswer(item) {
 const outboxEvents = {
   sent(item, label) {
     markOnline();
-    if (!label.duplicate || !session.sentLabels.includes(label.id)) {
-      session.sentLabels.push(label.id);
-    }
+    if (!session.sentLabels.includes(label.id)) session.sentLabels.push(label.id);
+    // The label says how long it may be undone (final_at); the service's clock is not ours,
+    // so count the window from now, less a margin for the trip back.
+    session.undoUntil = performance.now() + 1000 * (label.final_at - label.created_at) - 1500;
     telemetry.sent += 1;
     progressSoon();
     refill(); // learns at once when that label used up the budget
@@ -372,6 +375,7 @@ async function undo() {
     );
     markOnline();
     session.sentLabels.pop();
+    session.undoUntil = 0; // an older label's window is unknown here; the service decides
     session.answeredHere -= 1;
     renderProgress();
     if (data.pair) {
@@ -417,7 +421,13 @@ function renderPending() {
   pill.textContent = session.online
     ? `sending ${pending} answer(s)…`
     : `Connection lost · ${pending} answer(s) kept, retrying`;
-  $("undo").disabled = !pending && !session.sentLabels.length;
+  renderUndo();
+}
+
+function renderUndo() {
+  const pending = session.outbox?.size || 0;
+  const canUndo = pending > 0 || (session.sentLabels.length > 0 && performance.now() < session.undoUntil);
+  if ($("undo").disabled === canUndo) $("undo").disabled = !canUndo;
 }
 
 function renderProgress() {
@@ -454,14 +464,18 @@ function notice(text) {
 
 function onKey(event) {
   if (event.ctrlKey || event.metaKey || event.altKey) return;
-  if ($("work").hidden || event.target.closest?.("#signin")) return;
+  if (event.target.closest?.("#signin") || document.body.dataset.state === "signin") return;
+  if ((event.key === "u" || event.key === "U") && !event.repeat) {
+    undo(); // also from the waiting and budget states: the last answer may be taken back
+    event.preventDefault();
+    return;
+  }
+  if ($("work").hidden) return;
   const at = event.timeStamp;
   const choice = ANSWER_KEYS[event.key];
   let handled = true;
   if (choice) {
     if (!event.repeat) answer(choice, at);
-  } else if (event.key === "u" || event.key === "U") {
-    if (!event.repeat) undo();
   } else if (event.key === " ") {
     player.toggle();
   } else if (event.key === ",") {
