@@ -5,8 +5,12 @@ Every state change is one write transaction whose guards are conditional UPDATEs
 PostgreSQL, in one worker process or several:
 
 - a label slot is held by at most one annotator (`_claim`);
-- an experiment never accepts more labels than its budget (`_spend_budget`);
+- an experiment never accepts more labels than its budget (`_SPEND_BUDGET`);
 - a submission id is one label, however often it is sent (unique constraint + re-read).
+
+The statements on these hot paths are written once, as portable SQL text, rather than built
+per request with SQLAlchemy's expression language: building and cache-keying expressions cost
+about ten times more than SQLite's work (docs/benchmarks.md, "Labeling service under load").
 """
 
 from __future__ import annotations
@@ -15,13 +19,12 @@ import random
 import time
 from dataclasses import dataclass
 
-from sqlalchemy import Connection, and_, case, exists, func, or_, select, update
-
-from backend.models import Annotator, Clip, Experiment, Label, Lease, Pair
+from sqlalchemy import Connection, bindparam, text
 
 OPEN_PAIR = ("pending", "leased")
 _UNDO_MARGIN_S = 0.5  # undo closes this long before a label becomes final: no race with the feed
 _CLAIM_TRIES = 8
+_CHECK_ACTIVE_LEASES_BELOW = 1000  # budget left under which open leases are counted first
 
 
 class ConflictError(Exception):
@@ -40,61 +43,79 @@ class Held:
     swapped: bool
 
 
-def _held_leases(conn: Connection, annotator_id: int, now: float) -> list[Held]:
-    rows = conn.execute(
-        select(Lease.id, Lease.pair_id, Lease.lease_expires, Lease.swapped)
-        .join(Pair, Pair.id == Lease.pair_id)
-        .join(Experiment, Experiment.id == Pair.experiment_id)
-        .where(
-            Lease.annotator_id == annotator_id,
-            Lease.label_id.is_(None),
-            Lease.lease_expires > now,
-            Pair.status.in_(OPEN_PAIR),
-            Experiment.status == "running",
-        )
-        .order_by(Lease.leased_at, Lease.id)
-    ).all()
-    return [Held(r.id, r.pair_id, r.lease_expires, r.swapped) for r in rows]
+# --- leasing --------------------------------------------------------------------------------
 
+_HELD = text(
+    """
+    SELECT s.id, s.pair_id, s.lease_expires, s.swapped, p.experiment_id
+    FROM leases s
+    JOIN pairs p ON p.id = s.pair_id
+    JOIN experiments e ON e.id = p.experiment_id
+    WHERE s.annotator_id = :me AND s.label_id IS NULL AND s.lease_expires > :now
+      AND p.status IN ('pending', 'leased') AND e.status = 'running'
+    ORDER BY s.leased_at, s.id
+    """
+)
 
-def _slot_is_free(now: float):
-    return and_(
-        Lease.label_id.is_(None), or_(Lease.annotator_id.is_(None), Lease.lease_expires <= now)
+# A slot is free when it holds no label and no unexpired lease.
+_CANDIDATE_SQL = """
+    SELECT s.id, p.id AS pair_id, e.id AS experiment_id, e.budget - e.labels_count AS budget_left
+    FROM leases s
+    JOIN pairs p ON p.id = s.pair_id
+    JOIN experiments e ON e.id = p.experiment_id
+    WHERE e.status = 'running' AND e.labels_count < e.budget
+      AND p.status IN ('pending', 'leased')
+      AND s.label_id IS NULL AND (s.annotator_id IS NULL OR s.lease_expires <= :now)
+      AND NOT EXISTS (
+        SELECT 1 FROM leases mine
+        WHERE mine.pair_id = p.id AND mine.annotator_id = :me
+          AND (mine.label_id IS NOT NULL OR mine.lease_expires > :now))
+      AND p.id NOT IN :exclude AND e.id NOT IN :skip {only}
+    ORDER BY p.score DESC, p.id, s.slot
+    LIMIT 1
+"""
+_CANDIDATE = {
+    only: text(_CANDIDATE_SQL.format(only=sql)).bindparams(
+        bindparam("exclude", expanding=True), bindparam("skip", expanding=True)
     )
+    for only, sql in ((False, ""), (True, "AND e.id = :experiment"))
+}
+
+_CLAIM = text(
+    """
+    UPDATE leases SET annotator_id = :me, leased_at = :now, lease_expires = :expires,
+                      swapped = :swapped
+    WHERE id = :lease AND label_id IS NULL AND (annotator_id IS NULL OR lease_expires <= :now)
+    """
+)
+_MARK_LEASED = text("UPDATE pairs SET status = 'leased' WHERE id = :pair AND status = 'pending'")
+_ACTIVE_LEASES = text(
+    """
+    SELECT count(*) FROM leases s JOIN pairs p ON p.id = s.pair_id
+    WHERE p.experiment_id = :experiment AND p.status IN ('pending', 'leased')
+      AND s.label_id IS NULL AND s.lease_expires > :now AND s.annotator_id <> :me
+    """
+)
+_RUNNING = text(
+    """
+    SELECT count(*) AS running, coalesce(sum(CASE WHEN labels_count < budget THEN 1 ELSE 0 END), 0)
+           AS open_budget
+    FROM experiments WHERE status = 'running' AND (id = :experiment OR :any_experiment = 1)
+    """
+)
 
 
-def _claim(conn: Connection, lease_id: int, annotator_id: int, now: float, seconds: float):
-    """Take one free slot (compare-and-set). True when this call got it."""
+def _claim(conn: Connection, lease_id: int, pair_id: int, me: int, now: float, seconds: float):
+    """Take one free slot (compare-and-set). Returns the lease, or None if another got it."""
     swapped = random.random() < 0.5
-    result = conn.execute(
-        update(Lease)
-        .where(Lease.id == lease_id, _slot_is_free(now))
-        .values(
-            annotator_id=annotator_id,
-            leased_at=now,
-            lease_expires=now + seconds,
-            swapped=swapped,
-        )
+    got = conn.execute(
+        _CLAIM,
+        dict(me=me, now=now, expires=now + seconds, swapped=swapped, lease=lease_id),
     )
-    if result.rowcount != 1:
+    if got.rowcount != 1:
         return None
-    conn.execute(
-        update(Pair)
-        .where(Pair.id == select(Lease.pair_id).where(Lease.id == lease_id).scalar_subquery())
-        .where(Pair.status == "pending")
-        .values(status="leased")
-    )
-    return now + seconds, swapped
-
-
-def _mine_on_pair(annotator_id: int, now: float):
-    """This annotator already answered the pair or holds one of its slots."""
-    mine = Lease.__table__.alias("mine")
-    return exists().where(
-        mine.c.pair_id == Pair.id,
-        mine.c.annotator_id == annotator_id,
-        or_(mine.c.label_id.is_not(None), mine.c.lease_expires > now),
-    )
+    conn.execute(_MARK_LEASED, dict(pair=pair_id))
+    return Held(lease_id, pair_id, now + seconds, swapped)
 
 
 def next_pair(
@@ -109,95 +130,69 @@ def next_pair(
     """The pair an annotator should answer next: one it already holds (so a reload shows the
     same pair), else the free slot of the highest-scored open pair. Returns (state, lease)."""
     now = time.time()
-    held = _held_leases(conn, annotator_id, now)
-    for lease in held:
-        if lease.pair_id not in exclude and (
-            experiment_id is None or _experiment_of(conn, lease.pair_id) == experiment_id
-        ):
-            return "pair", lease
+    held = conn.execute(_HELD, dict(me=annotator_id, now=now)).all()
+    for row in held:
+        if row.pair_id not in exclude and experiment_id in (None, row.experiment_id):
+            return "pair", Held(row.id, row.pair_id, row.lease_expires, bool(row.swapped))
     if len(held) >= max_leases:
         return "too_many_leases", None
 
-    skip_experiments: set[int] = set()
+    params = dict(me=annotator_id, now=now, exclude=list(exclude), skip=[])
+    if experiment_id is not None:
+        params["experiment"] = experiment_id
+    query = _CANDIDATE[experiment_id is not None]
     for _ in range(_CLAIM_TRIES):
-        query = (
-            select(Lease.id, Pair.id.label("pair_id"), Experiment.id.label("experiment_id"))
-            .join(Pair, Pair.id == Lease.pair_id)
-            .join(Experiment, Experiment.id == Pair.experiment_id)
-            .where(
-                Experiment.status == "running",
-                Experiment.labels_count < Experiment.budget,
-                Pair.status.in_(OPEN_PAIR),
-                _slot_is_free(now),
-                ~_mine_on_pair(annotator_id, now),
-            )
-            .order_by(Pair.score.desc(), Pair.id, Lease.slot)
-            .limit(1)
-        )
-        if exclude:
-            query = query.where(Pair.id.not_in(exclude))
-        if experiment_id is not None:
-            query = query.where(Experiment.id == experiment_id)
-        if skip_experiments:
-            query = query.where(Experiment.id.not_in(skip_experiments))
-        row = conn.execute(query).first()
+        row = conn.execute(query, params).first()
         if row is None:
             break
-        if not _budget_left_for_lease(conn, row.experiment_id, annotator_id, now):
-            skip_experiments.add(row.experiment_id)
-            continue
-        got = _claim(conn, row.id, annotator_id, now, lease_seconds)
+        if row.budget_left <= _CHECK_ACTIVE_LEASES_BELOW:
+            # Hand out no more open leases than the budget has labels left, so nobody
+            # answers a pair whose label the budget would refuse.
+            active = conn.execute(
+                _ACTIVE_LEASES, dict(experiment=row.experiment_id, now=now, me=annotator_id)
+            ).scalar_one()
+            if active >= row.budget_left:
+                params["skip"] = [*params["skip"], row.experiment_id]
+                continue
+        got = _claim(conn, row.id, row.pair_id, annotator_id, now, lease_seconds)
         if got is not None:
-            return "pair", Held(row.id, row.pair_id, *got)
-    return _idle_state(conn, experiment_id), None
-
-
-def _experiment_of(conn: Connection, pair_id: int) -> int:
-    return conn.execute(select(Pair.experiment_id).where(Pair.id == pair_id)).scalar_one()
-
-
-def _budget_left_for_lease(conn: Connection, experiment_id: int, annotator_id: int, now: float):
-    """Hand out no more open leases than the budget has labels left, so nobody answers a pair
-    whose label the budget would refuse."""
-    budget, spent = conn.execute(
-        select(Experiment.budget, Experiment.labels_count).where(Experiment.id == experiment_id)
+            return "pair", got
+    counts = conn.execute(
+        _RUNNING,
+        dict(experiment=experiment_id or 0, any_experiment=int(experiment_id is None)),
     ).one()
-    left = budget - spent
-    if left > 1000:
-        return True
-    active = conn.execute(
-        select(func.count())
-        .select_from(Lease)
-        .join(Pair, Pair.id == Lease.pair_id)
-        .where(
-            Pair.experiment_id == experiment_id,
-            Pair.status.in_(OPEN_PAIR),
-            Lease.label_id.is_(None),
-            Lease.lease_expires > now,
-            Lease.annotator_id != annotator_id,
-        )
-    ).scalar_one()
-    return active < left
+    if counts.running and counts.open_budget == 0:
+        return "budget_reached", None
+    return "waiting", None
 
 
-def _idle_state(conn: Connection, experiment_id: int | None) -> str:
-    query = select(func.count()).select_from(Experiment).where(Experiment.status == "running")
-    if experiment_id is not None:
-        query = query.where(Experiment.id == experiment_id)
-    running = conn.execute(query).scalar_one()
-    open_budget = conn.execute(query.where(Experiment.labels_count < Experiment.budget))
-    if running and open_budget.scalar_one() == 0:
-        return "budget_reached"
-    return "waiting"
+_LEASE = text("SELECT id, pair_id, lease_expires, swapped FROM leases WHERE id = :lease")
 
 
-def lease_for_undo(conn: Connection, lease_id: int) -> Held:
-    row = conn.execute(
-        select(Lease.id, Lease.pair_id, Lease.lease_expires, Lease.swapped).where(
-            Lease.id == lease_id
-        )
-    ).one()
-    return Held(row.id, row.pair_id, row.lease_expires, row.swapped)
+def lease_by_id(conn: Connection, lease_id: int) -> Held:
+    row = conn.execute(_LEASE, dict(lease=lease_id)).one()
+    return Held(row.id, row.pair_id, row.lease_expires, bool(row.swapped))
+
+
+_PAIR_VIEW = text(
+    """
+    SELECT p.id, p.status, e.id AS experiment_id, e.name, e.task, e.description,
+           a.id AS a_id, a.duration_s AS a_duration, a.frame_count AS a_frames, a.fps AS a_fps,
+           a.width AS a_width, a.height AS a_height, a.env_step_start AS a_start,
+           b.id AS b_id, b.duration_s AS b_duration, b.frame_count AS b_frames, b.fps AS b_fps,
+           b.width AS b_width, b.height AS b_height, b.env_step_start AS b_start
+    FROM pairs p
+    JOIN experiments e ON e.id = p.experiment_id
+    JOIN clips a ON a.id = p.clip_a_id
+    JOIN clips b ON b.id = p.clip_b_id
+    WHERE p.id = :pair
+    """
+)
+
+
+def pair_view_row(conn: Connection, pair_id: int):
+    """A pair with its experiment and both clips, in one row (columns a_* and b_*)."""
+    return conn.execute(_PAIR_VIEW, dict(pair=pair_id)).one()
 
 
 # --- labels ---------------------------------------------------------------------------------
@@ -212,18 +207,81 @@ class Submission:
     answer_ms: int | None
 
 
+@dataclass(frozen=True)
+class LabelRow:
+    id: int
+    pair_id: int
+    submission_id: str
+    choice: str
+    preference: str
+    left_clip_id: int
+    right_clip_id: int
+    answer_ms: int | None
+    created_at: float
+    final_at: float
+    undone_at: float | None
+
+
+_LABEL_COLUMNS = (
+    "id, pair_id, submission_id, choice, preference, left_clip_id, right_clip_id, answer_ms, "
+    "created_at, final_at, undone_at"
+)
+_BY_ID = text(f"SELECT {_LABEL_COLUMNS} FROM labels WHERE id = :label")
+_PAIR_FOR_LABEL = text(
+    """
+    SELECT p.id, p.experiment_id, p.clip_a_id, p.clip_b_id, p.status,
+      (SELECT l.id FROM labels l
+       WHERE l.annotator_id = :me AND l.submission_id = :sub) AS existing,
+      (SELECT l.id FROM labels l
+       WHERE l.pair_id = p.id AND l.annotator_id = :me AND l.undone_at IS NULL
+       LIMIT 1) AS answered,
+      (SELECT s.id FROM leases s
+       WHERE s.pair_id = p.id AND s.annotator_id = :me AND s.label_id IS NULL
+       LIMIT 1) AS my_lease
+    FROM pairs p WHERE p.id = :pair
+    """
+)
+_SUBMISSION_ONLY = text(
+    "SELECT id AS existing FROM labels WHERE annotator_id = :me AND submission_id = :sub"
+)
+_FREE_SLOTS = text(
+    """
+    SELECT id FROM leases
+    WHERE pair_id = :pair AND label_id IS NULL AND (annotator_id IS NULL OR lease_expires <= :now)
+    ORDER BY slot
+    """
+)
+_SPEND_BUDGET = text(
+    """
+    UPDATE experiments SET labels_count = labels_count + 1
+    WHERE id = :experiment AND labels_count < budget AND status <> 'finished'
+    """
+)
+_INSERT_LABEL = text(
+    """
+    INSERT INTO labels (experiment_id, pair_id, annotator_id, submission_id, choice,
+                        left_clip_id, right_clip_id, preference, answer_ms, created_at, final_at)
+    VALUES (:experiment, :pair, :me, :sub, :choice, :left, :right, :preference, :answer_ms,
+            :created, :final)
+    RETURNING id
+    """
+)
+_FILL_SLOT = text(
+    "UPDATE leases SET label_id = :label, annotator_id = :me WHERE id = :lease AND label_id IS NULL"
+)
+_COUNT_LABEL = text(
+    """
+    UPDATE pairs SET labels_count = labels_count + 1,
+      status = CASE WHEN labels_count + 1 >= labels_needed THEN 'labelled' ELSE status END
+    WHERE id = :pair
+    """
+)
+
+
 def _preference(choice: str, left_is_a: bool) -> str:
     if choice in ("equal", "skip"):
         return choice
     return "a" if (choice == "left") == left_is_a else "b"
-
-
-def _existing(conn: Connection, annotator_id: int, submission_id: str):
-    return conn.execute(
-        select(Label).where(
-            Label.annotator_id == annotator_id, Label.submission_id == submission_id
-        )
-    ).first()
 
 
 def submit_label(
@@ -233,17 +291,26 @@ def submit_label(
     *,
     undo_window: float,
     lease_seconds: float,
-) -> tuple[object, bool]:
-    """Accept one label. Returns (label row, duplicate). Raises ConflictError or NotFoundError."""
-    old = _existing(conn, annotator_id, sub.submission_id)
-    if old is not None:
-        return _same_or_conflict(old, sub), True
+) -> tuple[LabelRow, bool]:
+    """Accept one label. Returns (label, duplicate). Raises ConflictError or NotFoundError.
 
-    pair = conn.execute(
-        select(Pair.id, Pair.experiment_id, Pair.clip_a_id, Pair.clip_b_id, Pair.status).where(
-            Pair.id == sub.pair_id
-        )
-    ).first()
+    A concurrent duplicate of the same submission id fails the INSERT on the unique
+    constraint; the caller retries the whole transaction, which then finds the winner."""
+    params = dict(me=annotator_id, sub=sub.submission_id, pair=sub.pair_id)
+    pair = conn.execute(_PAIR_FOR_LABEL, params).first()
+    existing = pair.existing if pair else conn.execute(_SUBMISSION_ONLY, params).scalar()
+    if existing is not None:
+        old = conn.execute(_BY_ID, dict(label=existing)).one()
+        if (old.pair_id, old.choice, old.left_clip_id) != (
+            sub.pair_id,
+            sub.choice,
+            sub.left_clip_id,
+        ):
+            raise ConflictError(
+                f"Submission id {sub.submission_id!r} was already used for a different answer "
+                f"(label {old.id}); a new answer needs a new submission id."
+            )
+        return LabelRow(*old), True
     if pair is None:
         raise NotFoundError(f"There is no pair {sub.pair_id}.")
     if sub.left_clip_id not in (pair.clip_a_id, pair.clip_b_id):
@@ -255,151 +322,132 @@ def submit_label(
         raise ConflictError(
             "The agent retired this pair before your answer arrived; it was not used."
         )
-    answered = conn.execute(
-        select(Label.id).where(
-            Label.pair_id == pair.id, Label.annotator_id == annotator_id, Label.undone_at.is_(None)
-        )
-    ).first()
-    if answered is not None:
+    if pair.answered is not None:
         raise ConflictError(
-            f"You already answered pair {pair.id} (label {answered.id}) with a different "
+            f"You already answered pair {pair.id} (label {pair.answered}) with a different "
             "submission; undo that label first to change your answer."
         )
     now = time.time()
-    lease_id = _lease_for_label(conn, pair.id, annotator_id, now, lease_seconds)
-    if not _spend_budget(conn, pair.experiment_id):
+    lease_id = pair.my_lease
+    if lease_id is None:
+        # No slot of this pair is ours (our lease ran out and someone else took it, or we
+        # never asked for one): take any free slot, or refuse.
+        for row in conn.execute(_FREE_SLOTS, dict(pair=pair.id, now=now)).all():
+            if _claim(conn, row.id, pair.id, annotator_id, now, lease_seconds) is not None:
+                lease_id = row.id
+                break
+        else:
+            raise ConflictError(
+                "Your lease on this pair ran out and the pair went to another annotator "
+                "(or already has all its labels); your answer was not used."
+            )
+    if conn.execute(_SPEND_BUDGET, dict(experiment=pair.experiment_id)).rowcount != 1:
         raise ConflictError(
             "This experiment has reached its label budget; your answer was not used."
         )
-
     left_is_a = sub.left_clip_id == pair.clip_a_id
-    values = dict(
-        experiment_id=pair.experiment_id,
-        pair_id=pair.id,
-        annotator_id=annotator_id,
-        submission_id=sub.submission_id,
-        choice=sub.choice,
-        left_clip_id=sub.left_clip_id,
-        right_clip_id=pair.clip_b_id if left_is_a else pair.clip_a_id,
-        preference=_preference(sub.choice, left_is_a),
-        answer_ms=sub.answer_ms,
-        created_at=now,
-        final_at=now + undo_window,
-        undone_at=None,
-    )
-    # A concurrent duplicate of this submission id fails here on the unique constraint; the
-    # caller then retries the whole transaction, which finds the winner in `_existing`.
-    label_id = conn.execute(Label.__table__.insert().values(**values)).inserted_primary_key[0]
-    done = conn.execute(
-        update(Lease)
-        .where(Lease.id == lease_id, Lease.label_id.is_(None))
-        .values(label_id=label_id, annotator_id=annotator_id)
-    )
-    if done.rowcount != 1:  # pragma: no cover - guarded by _lease_for_label in this transaction
+    right = pair.clip_b_id if left_is_a else pair.clip_a_id
+    preference = _preference(sub.choice, left_is_a)
+    label_id = conn.execute(
+        _INSERT_LABEL,
+        dict(
+            experiment=pair.experiment_id,
+            pair=pair.id,
+            me=annotator_id,
+            sub=sub.submission_id,
+            choice=sub.choice,
+            left=sub.left_clip_id,
+            right=right,
+            preference=preference,
+            answer_ms=sub.answer_ms,
+            created=now,
+            final=now + undo_window,
+        ),
+    ).scalar_one()
+    filled = conn.execute(_FILL_SLOT, dict(label=label_id, me=annotator_id, lease=lease_id))
+    if filled.rowcount != 1:  # pragma: no cover - the slot is ours within this transaction
         raise ConflictError("This pair's slot was taken meanwhile; please fetch the next pair.")
-    conn.execute(
-        update(Pair)
-        .where(Pair.id == pair.id)
-        .values(
-            labels_count=Pair.labels_count + 1,
-            status=case(
-                (Pair.labels_count + 1 >= Pair.labels_needed, "labelled"), else_=Pair.status
-            ),
-        )
+    conn.execute(_COUNT_LABEL, dict(pair=pair.id))
+    label = LabelRow(
+        label_id,
+        pair.id,
+        sub.submission_id,
+        sub.choice,
+        preference,
+        sub.left_clip_id,
+        right,
+        sub.answer_ms,
+        now,
+        now + undo_window,
+        None,
     )
-    return conn.execute(select(Label).where(Label.id == label_id)).one(), False
+    return label, False
 
 
-def _same_or_conflict(old, sub: Submission):
-    if (old.pair_id, old.choice, old.left_clip_id) != (sub.pair_id, sub.choice, sub.left_clip_id):
-        raise ConflictError(
-            f"Submission id {sub.submission_id!r} was already used for a different answer "
-            f"(label {old.id}); a new answer needs a new submission id."
-        )
-    return old
-
-
-def _lease_for_label(conn, pair_id: int, annotator_id: int, now: float, seconds: float) -> int:
-    """The slot this label fills: the annotator's own lease on the pair (even if it ran out,
-    as long as nobody else took it), else any free slot of the pair."""
-    mine = conn.execute(
-        select(Lease.id).where(
-            Lease.pair_id == pair_id, Lease.annotator_id == annotator_id, Lease.label_id.is_(None)
-        )
-    ).first()
-    if mine is not None:
-        return mine.id
-    free = conn.execute(
-        select(Lease.id).where(Lease.pair_id == pair_id, _slot_is_free(now)).order_by(Lease.slot)
-    ).all()
-    for row in free:
-        if _claim(conn, row.id, annotator_id, now, seconds) is not None:
-            return row.id
-    raise ConflictError(
-        "Your lease on this pair ran out and the pair went to another annotator "
-        "(or already has all its labels); your answer was not used."
-    )
-
-
-def _spend_budget(conn: Connection, experiment_id: int) -> bool:
-    result = conn.execute(
-        update(Experiment)
-        .where(
-            Experiment.id == experiment_id,
-            Experiment.labels_count < Experiment.budget,
-            Experiment.status != "finished",
-        )
-        .values(labels_count=Experiment.labels_count + 1)
-    )
-    return result.rowcount == 1
+_LAST_LABEL = text(
+    f"""
+    SELECT {_LABEL_COLUMNS}, experiment_id FROM labels
+    WHERE annotator_id = :me AND undone_at IS NULL AND (id = :label OR :any_label = 1)
+    ORDER BY id DESC LIMIT 1
+    """
+)
+_MARK_UNDONE = text("UPDATE labels SET undone_at = :now WHERE id = :label AND undone_at IS NULL")
+_REFUND = text("UPDATE experiments SET labels_count = labels_count - 1 WHERE id = :experiment")
+_UNCOUNT = text(
+    """
+    UPDATE pairs SET labels_count = labels_count - 1,
+      status = CASE WHEN status = 'retired' THEN 'retired' ELSE 'leased' END
+    WHERE id = :pair
+    """
+)
+_REOPEN_SLOT = text(
+    """
+    UPDATE leases SET label_id = NULL, leased_at = :now, lease_expires = :expires
+    WHERE label_id = :label
+    RETURNING id
+    """
+)
 
 
 def undo_label(
     conn: Connection, annotator_id: int, label_id: int | None, *, lease_seconds: float
-) -> tuple[object, int | None]:
+) -> tuple[LabelRow, int | None]:
     """Undo a label within its window. The row stays (with `undone_at`); the budget gets the
     label back and the annotator keeps the pair's slot to answer again. Returns (label, lease)."""
     now = time.time()
-    query = select(Label).where(Label.annotator_id == annotator_id, Label.undone_at.is_(None))
-    if label_id is not None:
-        query = query.where(Label.id == label_id)
-    label = conn.execute(query.order_by(Label.id.desc()).limit(1)).first()
-    if label is None:
+    row = conn.execute(
+        _LAST_LABEL,
+        dict(me=annotator_id, label=label_id or 0, any_label=int(label_id is None)),
+    ).first()
+    if row is None:
         raise NotFoundError("There is no label of yours to undo.")
-    if now >= label.final_at - _UNDO_MARGIN_S:
-        raise ConflictError(
-            f"Label {label.id} can no longer be undone: its undo window has passed."
-        )
-    marked = conn.execute(
-        update(Label).where(Label.id == label.id, Label.undone_at.is_(None)).values(undone_at=now)
-    )
-    if marked.rowcount != 1:  # pragma: no cover - same transaction
-        raise ConflictError(f"Label {label.id} was undone already.")
-    conn.execute(
-        update(Experiment)
-        .where(Experiment.id == label.experiment_id)
-        .values(labels_count=Experiment.labels_count - 1)
-    )
-    conn.execute(
-        update(Pair)
-        .where(Pair.id == label.pair_id)
-        .values(
-            labels_count=Pair.labels_count - 1,
-            status=case((Pair.status == "retired", "retired"), else_="leased"),
-        )
-    )
-    lease = conn.execute(select(Lease.id).where(Lease.label_id == label.id)).scalar_one_or_none()
-    if lease is not None:
-        conn.execute(
-            update(Lease)
-            .where(Lease.id == lease)
-            .values(label_id=None, leased_at=now, lease_expires=now + lease_seconds)
-        )
-    undone = conn.execute(select(Label).where(Label.id == label.id)).one()
-    return undone, lease
+    if now >= row.final_at - _UNDO_MARGIN_S:
+        raise ConflictError(f"Label {row.id} can no longer be undone: its undo window has passed.")
+    if conn.execute(_MARK_UNDONE, dict(now=now, label=row.id)).rowcount != 1:
+        raise ConflictError(f"Label {row.id} was undone already.")  # pragma: no cover
+    conn.execute(_REFUND, dict(experiment=row.experiment_id))
+    conn.execute(_UNCOUNT, dict(pair=row.pair_id))
+    lease = conn.execute(
+        _REOPEN_SLOT, dict(now=now, expires=now + lease_seconds, label=row.id)
+    ).scalar_one_or_none()
+    label = LabelRow(*row[:10], now)
+    return label, lease
 
 
 # --- the agent's feed -----------------------------------------------------------------------
+
+_FEED = text(
+    """
+    SELECT l.id, l.pair_id, p.key AS pair_key, l.preference, l.annotator_id,
+           a.role AS annotator_role, l.created_at, l.final_at, l.undone_at
+    FROM labels l
+    JOIN pairs p ON p.id = l.pair_id
+    JOIN annotators a ON a.id = l.annotator_id
+    WHERE l.experiment_id = :experiment AND l.id > :after
+    ORDER BY l.id
+    LIMIT :limit
+    """
+)
 
 
 def feed(conn: Connection, experiment_id: int, after: int, limit: int):
@@ -407,24 +455,7 @@ def feed(conn: Connection, experiment_id: int, after: int, limit: int):
     undo window (so the cursor never passes a label the agent has not seen). Undone labels are
     passed over. Returns (rows, cursor, held back, when the first held-back one is final)."""
     now = time.time()
-    rows = conn.execute(
-        select(
-            Label.id,
-            Label.pair_id,
-            Pair.key.label("pair_key"),
-            Label.preference,
-            Label.annotator_id,
-            Annotator.role.label("annotator_role"),
-            Label.created_at,
-            Label.final_at,
-            Label.undone_at,
-        )
-        .join(Pair, Pair.id == Label.pair_id)
-        .join(Annotator, Annotator.id == Label.annotator_id)
-        .where(Label.experiment_id == experiment_id, Label.id > after)
-        .order_by(Label.id)
-        .limit(limit)
-    ).all()
+    rows = conn.execute(_FEED, dict(experiment=experiment_id, after=after, limit=limit)).all()
     out, cursor, waiting, next_final = [], after, 0, None
     for i, row in enumerate(rows):
         if row.undone_at is not None:  # undone is final too: pass over it
@@ -437,8 +468,3 @@ def feed(conn: Connection, experiment_id: int, after: int, limit: int):
         out.append(row)
         cursor = row.id
     return out, cursor, waiting, next_final
-
-
-def clip_rows(conn: Connection, clip_ids: list[int]):
-    rows = conn.execute(select(Clip).where(Clip.id.in_(clip_ids))).all()
-    return {row.id: row for row in rows}

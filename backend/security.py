@@ -75,10 +75,7 @@ class TokenCache:
 _bearer = HTTPBearer(auto_error=False, description="a token from `ubp2 token create`")
 
 
-def current_principal(
-    request: Request,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-) -> Principal:
+def _authenticate(request: Request, credentials: HTTPAuthorizationCredentials | None):
     if credentials is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
@@ -97,9 +94,14 @@ def current_principal(
 
 
 def requires(*roles: str):
-    """A dependency admitting only accounts with one of `roles`; returns the `Principal`."""
+    """A dependency admitting only accounts with one of `roles`; returns the `Principal`.
+    (One dependency level, not a chain: each level costs FastAPI time on every request.)"""
 
-    def check(principal: Annotated[Principal, Depends(current_principal)]) -> Principal:
+    async def check(
+        request: Request,
+        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+    ) -> Principal:
+        principal = _authenticate(request, credentials)
         if principal.role not in roles:
             raise HTTPException(
                 status.HTTP_403_FORBIDDEN,

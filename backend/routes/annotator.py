@@ -7,8 +7,7 @@ import statistics
 import time
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, HTTPException, Request, status
-from fastapi.responses import JSONResponse
+from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 
@@ -60,7 +59,9 @@ async def next_pair(body: schemas.NextRequest, request: Request, who: Labeller):
         409: {"description": "a different answer to the same pair, budget reached, pair retired"},
     },
 )
-async def post_label(body: schemas.LabelCreate, request: Request, who: Labeller):
+async def post_label(
+    body: schemas.LabelCreate, request: Request, response: Response, who: Labeller
+) -> schemas.LabelOut:
     cfg = settings(request)
     undo_window = 0.0 if who.role == "teacher" else cfg.undo_window_seconds
     submission = queue.Submission(
@@ -82,9 +83,8 @@ async def post_label(body: schemas.LabelCreate, request: Request, who: Labeller)
         except IntegrityError:
             if attempt:  # a concurrent duplicate won twice: not a duplicate after all
                 raise
-    return JSONResponse(
-        label_out(row, duplicate).model_dump(mode="json"), status_code=200 if duplicate else 201
-    )
+    response.status_code = 200 if duplicate else 201
+    return label_out(row, duplicate)
 
 
 @router.post(
@@ -103,12 +103,9 @@ async def undo(body: schemas.UndoRequest, request: Request, who: Labeller):
             raise conflict(exc) from None
         pair = None
         if lease_id is not None:
-            held = queue.lease_for_undo(conn, lease_id)
-            still_open = conn.execute(
-                select(Pair.status).where(Pair.id == held.pair_id)
-            ).scalar_one()
-            if still_open != "retired":
-                pair = pair_view(conn, request, held)
+            view = pair_view(conn, request, queue.lease_by_id(conn, lease_id))
+            if queue.pair_view_row(conn, view.pair_id).status != "retired":
+                pair = view
     return schemas.UndoOut(label=label_out(row), pair=pair)
 
 

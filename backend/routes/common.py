@@ -6,7 +6,7 @@ from fastapi import HTTPException, Request, status
 from sqlalchemy import Connection, select
 
 from backend import queue, schemas
-from backend.models import Experiment, Pair
+from backend.models import Experiment
 from backend.security import Principal, clip_url
 
 
@@ -33,40 +33,30 @@ def experiment_out(row: Experiment) -> schemas.ExperimentOut:
 
 
 def pair_view(conn: Connection, request: Request, held: queue.Held) -> schemas.PairView:
-    pair = conn.execute(
-        select(Pair.id, Pair.experiment_id, Pair.clip_a_id, Pair.clip_b_id).where(
-            Pair.id == held.pair_id
-        )
-    ).one()
-    exp = conn.execute(
-        select(Experiment.id, Experiment.name, Experiment.task, Experiment.description).where(
-            Experiment.id == pair.experiment_id
-        )
-    ).one()
-    clips = queue.clip_rows(conn, [pair.clip_a_id, pair.clip_b_id])
+    row = queue.pair_view_row(conn, held.pair_id)
     key = request.app.state.signing_key
     ttl = request.app.state.settings.clip_url_ttl_seconds
 
-    def view(clip) -> schemas.ClipView:
+    def view(side: str) -> schemas.ClipView:
+        clip_id = getattr(row, f"{side}_id")
         return schemas.ClipView(
-            clip_id=clip.id,
-            url=clip_url(key, clip.id, ttl),
-            duration_s=clip.duration_s,
-            frame_count=clip.frame_count,
-            fps=clip.fps,
-            width=clip.width,
-            height=clip.height,
-            env_step_start=clip.env_step_start,
+            clip_id=clip_id,
+            url=clip_url(key, clip_id, ttl),
+            duration_s=getattr(row, f"{side}_duration"),
+            frame_count=getattr(row, f"{side}_frames"),
+            fps=getattr(row, f"{side}_fps"),
+            width=getattr(row, f"{side}_width"),
+            height=getattr(row, f"{side}_height"),
+            env_step_start=getattr(row, f"{side}_start"),
         )
 
-    a, b = clips[pair.clip_a_id], clips[pair.clip_b_id]
-    left, right = (b, a) if held.swapped else (a, b)
+    left, right = ("b", "a") if held.swapped else ("a", "b")
     return schemas.PairView(
-        pair_id=pair.id,
+        pair_id=row.id,
         lease_id=held.lease_id,
         lease_expires=held.expires,
         experiment=schemas.ExperimentBrief(
-            id=exp.id, name=exp.name, task=exp.task, description=exp.description
+            id=row.experiment_id, name=row.name, task=row.task, description=row.description
         ),
         left=view(left),
         right=view(right),
