@@ -70,6 +70,7 @@ async def create_experiment(body: schemas.ExperimentCreate, request: Request, ag
 
 @router.get("/experiments/{experiment_id}", response_model=schemas.ExperimentOut)
 async def get_experiment(experiment_id: int, request: Request, agent: Agent):
+    """One of your experiments."""
     with db.read(engine(request)) as conn:
         return experiment_out(experiment_or_404(conn, experiment_id, agent))
 
@@ -78,6 +79,7 @@ async def get_experiment(experiment_id: int, request: Request, agent: Agent):
 async def update_experiment(
     experiment_id: int, body: schemas.ExperimentUpdate, request: Request, agent: Agent
 ):
+    """Pause, resume or finish an experiment, or change its description."""
     with db.write(engine(request)) as conn:
         experiment_or_404(conn, experiment_id, agent)
         changes = body.model_dump(exclude_none=True)
@@ -274,6 +276,7 @@ async def list_pairs(
         Query(alias="status"),
     ] = None,
 ):
+    """Your experiment's pairs (optionally of one status), e.g. to resume after a restart."""
     with db.read(engine(request)) as conn:
         experiment_or_404(conn, experiment_id, agent)
         query = select(Pair).where(Pair.experiment_id == experiment_id).order_by(Pair.id)
@@ -357,6 +360,7 @@ async def label_feed(
 async def post_metrics(
     experiment_id: int, body: schemas.MetricsBatch, request: Request, agent: Agent
 ):
+    """Training metrics for the dashboard: records with `env_step` and any numbers."""
     now = time.time()
     for i, record in enumerate(body.records):
         step = record.get("env_step")

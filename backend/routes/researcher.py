@@ -20,6 +20,7 @@ Researcher = Annotated[Principal, Depends(requires("researcher"))]
 
 @router.get("/annotators", response_model=list[schemas.AnnotatorOut])
 async def list_annotators(request: Request, who: Researcher):
+    """All accounts."""
     with db.read(engine(request)) as conn:
         rows = conn.execute(select(Annotator).order_by(Annotator.id)).all()
         return [schemas.AnnotatorOut.model_validate(r, from_attributes=True) for r in rows]
@@ -48,6 +49,7 @@ async def create_annotator(body: schemas.AnnotatorCreate, request: Request, who:
 async def update_annotator(
     annotator_id: int, body: schemas.AnnotatorUpdate, request: Request, who: Researcher
 ):
+    """Deactivate or reactivate an account (its token stops working within seconds)."""
     with db.write(engine(request)) as conn:
         result = conn.execute(
             update(Annotator).where(Annotator.id == annotator_id).values(active=body.active)
@@ -61,6 +63,7 @@ async def update_annotator(
 
 @router.get("/experiments", response_model=list[schemas.ExperimentOut])
 async def list_experiments(request: Request, who: Researcher):
+    """All experiments with their status and budget use."""
     with db.read(engine(request)) as conn:
         rows = conn.execute(select(Experiment).order_by(Experiment.id)).all()
         return [experiment_out(r) for r in rows]
@@ -70,6 +73,7 @@ async def list_experiments(request: Request, who: Researcher):
 async def update_experiment(
     experiment_id: int, body: schemas.ExperimentUpdate, request: Request, who: Researcher
 ):
+    """Pause, resume or finish any experiment, or change its description."""
     with db.write(engine(request)) as conn:
         experiment_or_404(conn, experiment_id)
         changes = body.model_dump(exclude_none=True)
@@ -80,6 +84,7 @@ async def update_experiment(
 
 @router.get("/experiments/{experiment_id}/stats", response_model=schemas.StatsOut)
 async def experiment_stats(experiment_id: int, request: Request, who: Researcher):
+    """Budget, label rate, queue depth, answer times, skip/equal rates, agreement, position bias."""
     with db.read(engine(request)) as conn:
         exp = experiment_or_404(conn, experiment_id)
         return schemas.StatsOut(experiment=experiment_out(exp), **stats.experiment_stats(conn, exp))
@@ -87,6 +92,7 @@ async def experiment_stats(experiment_id: int, request: Request, who: Researcher
 
 @router.get("/experiments/{experiment_id}/metrics", response_model=list[schemas.MetricRecord])
 async def experiment_metrics(experiment_id: int, request: Request, who: Researcher):
+    """The agent's training metrics, in env-step order."""
     with db.read(engine(request)) as conn:
         experiment_or_404(conn, experiment_id)
         rows = conn.execute(

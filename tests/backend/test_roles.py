@@ -7,9 +7,9 @@ from __future__ import annotations
 import re
 
 import pytest
-from fastapi.routing import APIRoute
 
 from backend.app import create_app
+from backend.routes_table import operations
 from backend.settings import ServiceSettings
 from tests.backend.conftest import ROLES
 
@@ -24,30 +24,8 @@ PUBLIC = {
 }
 
 
-def _roles_of(route: APIRoute) -> set[str] | None:
-    found = None
-    stack = list(route.dependant.dependencies)
-    while stack:
-        dep = stack.pop()
-        if getattr(dep.call, "roles", None) is not None:
-            found = (found or set()) | set(dep.call.roles)
-        stack.extend(dep.dependencies)
-    return found
-
-
-def _walk(routes):
-    for route in routes:
-        if isinstance(route, APIRoute):
-            yield route
-        elif hasattr(route, "original_router"):  # FastAPI's included routers
-            yield from _walk(route.original_router.routes)
-
-
 _APP = create_app(ServiceSettings(data_dir="/tmp/ubp2-route-table"))
-
-
-def _api_routes():
-    return list(_walk(_APP.routes))
+_OPS = operations(_APP)
 
 
 def _openapi_operations():
@@ -58,24 +36,19 @@ def _openapi_operations():
 
 
 def test_every_route_checks_a_role_or_is_listed_public():
-    routes = _api_routes()
     unchecked = [
-        f"{sorted(r.methods)} {r.path}"
-        for r in routes
-        if _roles_of(r) is None and r.path not in PUBLIC
+        f"{op.method} {op.path}" for op in _OPS if op.roles is None and op.path not in PUBLIC
     ]
     assert unchecked == []
     # the walk saw every operation the OpenAPI document lists, and the public list is not stale
-    walked = {(m, r.path) for r in routes for m in r.methods}
-    assert _openapi_operations() <= walked
-    assert set(PUBLIC) <= {r.path for r in routes}
+    assert _openapi_operations() <= {(op.method, op.path) for op in _OPS}
+    assert set(PUBLIC) <= {op.path for op in _OPS}
 
 
 CASES = [
-    (method, route.path, role, role in (_roles_of(route) or ()))
-    for route in _api_routes()
-    if route.path not in PUBLIC
-    for method in sorted(route.methods)
+    (op.method, op.path, role, role in (op.roles or ()))
+    for op in _OPS
+    if op.path not in PUBLIC
     for role in (*ROLES, None)
 ]
 
