@@ -135,7 +135,7 @@ function expired() {
 /** Hold two pairs: the one on screen and the next. One request at a time. */
 function refill() {
   clearTimeout(session.pollTimer);
-  if (!session.account || session.fetching || session.queue.length >= 2) return;
+  if (!session.account || !tokens.get() || session.fetching || session.queue.length >= 2) return;
   session.fetching = true;
   (async () => {
     try {
@@ -150,13 +150,16 @@ function refill() {
           idle(data.state);
           break;
         }
-        if (session.queue.some((p) => p.pair_id === data.pair.pair_id)) break;
+        if (session.queue.some((p) => p.pair_id === data.pair.pair_id)) {
+          schedule(WAIT_POLL_MS); // held already (an undo raced this request): ask again later
+          break;
+        }
         session.queue.push(data.pair);
         queueChanged();
       }
     } catch (err) {
       failed(err);
-      schedule(RETRY_MS);
+      if (tokens.get()) schedule(RETRY_MS);
     } finally {
       session.fetching = false;
     }
@@ -264,7 +267,6 @@ function renderPair(pair) {
   lastFrame = -1;
 }
 
-
 function renderPosition({ frame, frameCount, playing }) {
   renderUndo();
   $("play").firstChild.textContent = playing ? "Pause " : "Play ";
@@ -309,13 +311,14 @@ function answer(choice, at) {
     return;
   }
   const pair = session.queue.shift();
+  const answerMs = Math.max(0, Math.round(at - session.shownAt));
   session.shownAt = null;
   session.outbox.add({
     submission_id: submissionId(),
     pair_id: pair.pair_id,
     choice,
     left_clip_id: pair.left.clip_id,
-    answer_ms: Math.max(0, Math.round(at - session.shownAt)),
+    answer_ms: answerMs,
     pair,
   });
   session.answeredHere += 1;

@@ -54,13 +54,14 @@ def test_label_ten_pairs_with_keys_then_undo(site, page):
     open_annotator(page, site, token, exp["id"])
     expect_text = page.locator("#task")
     choices = ["left", "right", "equal", "skip", "left", "right", "equal", "left", "right", "left"]
-    shown, previous = [], None
+    shown, waits, previous = [], {}, None
     for i, choice in enumerate(choices):
         state = wait_pair(page, previous)
         assert expect_text.inner_text() == "Better: the robot closes the door."
         if i == 3:
             screenshot(page, "annotate.png")
-        page.wait_for_timeout(120)  # a (very) quick person
+        waits[state["pairId"]] = 150 + 40 * i  # a (very) quick person, slower each time
+        page.wait_for_timeout(waits[state["pairId"]])
         key = "=" if (choice == "equal" and i == 6) else KEYS[choice]
         page.keyboard.press(key)
         shown.append((state["pairId"], state["leftClipId"], choice))
@@ -73,7 +74,7 @@ def test_label_ten_pairs_with_keys_then_undo(site, page):
     state = page.evaluate("window.ubp2.now()")
     assert state["pairId"] == shown[-1][0]
     page.wait_for_function("window.ubp2.now().playable")
-    page.wait_for_timeout(120)
+    page.wait_for_timeout(150)
     page.keyboard.press("ArrowRight")
     wait_sent(page)
     redo = (state["pairId"], state["leftClipId"], "right")
@@ -86,7 +87,9 @@ def test_label_ten_pairs_with_keys_then_undo(site, page):
     assert [(r["pair_id"], r["left_clip_id"], r["choice"]) for r in live] == [*shown[:-1], redo]
     assert len({r["submission_id"] for r in rows}) == 11
     for r in rows:
-        assert 100 <= r["answer_ms"] < 15_000, r
+        # From the pair being playable to the key: the test's wait, plus the test's overhead.
+        wait = waits[r["pair_id"]] if r["undone_at"] or r["pair_id"] != redo[0] else 150
+        assert wait <= r["answer_ms"] < wait + 2000, (r, wait)
         assert r["right_clip_id"] != r["left_clip_id"]
         # The preference is stated in the pair's own order: a sanity check of the sides.
         if r["choice"] in ("left", "right"):
@@ -215,6 +218,40 @@ def test_expired_token_keeps_the_answer(site, page):
     wait_sent(page)
     rows = site.labels(annotator_id=account_id)
     assert [(r["pair_id"], r["choice"]) for r in rows] == [(first["pairId"], "right")]
+
+
+def test_reload_keeps_the_pair_and_the_unsent_answer(site, page):
+    """Also: undo of an answer still queued takes it back without asking the service."""
+    exp, _ = experiment(site, "reload", pairs=4)
+    account_id, token = site.account("ann-reload", "annotator")
+    open_annotator(page, site, token, exp["id"])
+    first = wait_pair(page, next_ready=True)
+    page.reload()  # signed in still (sessionStorage), and the same pair again
+    assert wait_pair(page)["pairId"] == first["pairId"]
+
+    tries = []
+
+    def refuse(route):
+        tries.append(1)
+        route.abort("connectionrefused")
+
+    page.route("**/api/annotator/labels", refuse)
+    page.keyboard.press("ArrowRight")
+    page.wait_for_function("!window.ubp2.now().online", timeout=10_000)
+    while len(tries) < 3:  # after the third failure the page waits 1 s before trying again
+        page.wait_for_timeout(50)
+    page.keyboard.press("u")  # not sent yet: taken back from the queue
+    state = wait_pair(page)
+    assert (state["pairId"], state["pending"]) == (first["pairId"], 0)
+    page.wait_for_timeout(150)
+    page.keyboard.press("ArrowLeft")
+    page.wait_for_function("window.ubp2.now().pending === 1")
+    page.unroute("**/api/annotator/labels")
+    page.reload()  # the queued answer comes back from sessionStorage and goes out once
+    wait_pair(page, first["pairId"])
+    wait_sent(page)
+    rows = site.labels(annotator_id=account_id)
+    assert [(r["pair_id"], r["choice"]) for r in rows] == [(first["pairId"], "left")]
 
 
 def test_lost_connection_answer_arrives_once(browser, tmp_path):
