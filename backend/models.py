@@ -112,6 +112,8 @@ class ClipOracle(Base):
     clip_id: Mapped[int] = mapped_column(ForeignKey("clips.id"), primary_key=True)
     true_return: Mapped[float] = mapped_column(Float)
     success: Mapped[bool | None] = mapped_column(Boolean, nullable=True)
+    # The true reward at each step of the segment (myopic teachers weigh later steps more).
+    rewards: Mapped[list[float] | None] = mapped_column(JSON, nullable=True)
 
 
 class Pair(Base):

@@ -179,8 +179,10 @@ _PAIR_VIEW = text(
     SELECT p.id, p.status, e.id AS experiment_id, e.name, e.task, e.description,
            a.id AS a_id, a.duration_s AS a_duration, a.frame_count AS a_frames, a.fps AS a_fps,
            a.width AS a_width, a.height AS a_height, a.env_step_start AS a_start,
+           a.env_step_end AS a_end,
            b.id AS b_id, b.duration_s AS b_duration, b.frame_count AS b_frames, b.fps AS b_fps,
-           b.width AS b_width, b.height AS b_height, b.env_step_start AS b_start
+           b.width AS b_width, b.height AS b_height, b.env_step_start AS b_start,
+           b.env_step_end AS b_end
     FROM pairs p
     JOIN experiments e ON e.id = p.experiment_id
     JOIN clips a ON a.id = p.clip_a_id

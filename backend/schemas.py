@@ -98,6 +98,7 @@ class ClipMeta(Strict):
     # Hidden from annotators; readable by the teacher role.
     true_return: float | None = None
     success: bool | None = None
+    rewards: list[float] | None = Field(None, max_length=10_000, description="per step")
 
 
 class ClipOut(BaseModel):
@@ -184,6 +185,7 @@ class ClipView(BaseModel):
     width: int
     height: int
     env_step_start: int
+    env_step_end: int
 
 
 class ExperimentBrief(BaseModel):
@@ -259,6 +261,7 @@ class OracleClip(BaseModel):
     clip_id: int
     true_return: float | None
     success: bool | None
+    rewards: list[float] | None
 
 
 class OracleOut(BaseModel):
@@ -305,6 +308,13 @@ class MetricRecord(BaseModel):
 # --- the researcher's view ------------------------------------------------------------------
 
 
+class TimelineOut(BaseModel):
+    """Cumulative standing labels over time, at most `points` points (every k-th label)."""
+
+    t: list[float] = Field(description="Unix seconds")
+    labels: list[int] = Field(description="standing (not undone) labels up to t")
+
+
 class StatsOut(BaseModel):
     experiment: ExperimentOut
     budget_spent: int
@@ -312,7 +322,9 @@ class StatsOut(BaseModel):
     labels_total: int
     labels_undone: int
     labels_last_hour: int
-    labels_per_hour: float | None = Field(description="over the span from first to last label")
+    labels_per_hour: float | None = Field(
+        description="over the span from first to last label; null for spans under a minute"
+    )
     queue_depth: int = Field(description="pairs an annotator could be given now")
     pairs_total: int
     pairs_by_status: dict[str, int]

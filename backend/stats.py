@@ -123,7 +123,7 @@ def experiment_stats(conn: Connection, experiment: Experiment) -> dict:
         labels_total=n,
         labels_undone=len(rows) - n,
         labels_last_hour=sum(t > now - 3600 for t in times),
-        labels_per_hour=(n / span_h) if span_h > 0 else None,
+        labels_per_hour=(n / span_h) if span_h * 60 >= 1 else None,
         queue_depth=queue if experiment.status == "running" else 0,
         pairs_total=sum(by_status.values()),
         pairs_by_status={
@@ -142,6 +142,24 @@ def experiment_stats(conn: Connection, experiment: Experiment) -> dict:
         median_pair_to_label_s=statistics.median(waits) if waits else None,
         annotators=len({r.annotator_id for r in live}),
     )
+
+
+def timeline(conn: Connection, experiment_id: int, points: int) -> tuple[list, list]:
+    """Cumulative standing labels over time: every k-th label (and the last), ≤ `points`."""
+    times = list(
+        conn.execute(
+            select(Label.created_at)
+            .where(Label.experiment_id == experiment_id, Label.undone_at.is_(None))
+            .order_by(Label.created_at)
+        ).scalars()
+    )
+    if not times:
+        return [], []
+    k = max(1, math.ceil(len(times) / points))
+    idx = list(range(0, len(times), k))
+    if idx[-1] != len(times) - 1:
+        idx.append(len(times) - 1)
+    return [times[i] for i in idx], [i + 1 for i in idx]
 
 
 EXPORT_FIELDS = (

@@ -132,7 +132,7 @@ async def upload_clip(
     with db.write(eng) as conn:
         row = _clip_by_sha(conn, experiment_id, info.sha256)
         if row is None:
-            fields = info.model_dump(exclude={"true_return", "success"})
+            fields = info.model_dump(exclude={"true_return", "success", "rewards"})
             clip_id = conn.execute(
                 insert(Clip).values(
                     experiment_id=experiment_id,
@@ -146,7 +146,10 @@ async def upload_clip(
             if info.true_return is not None:
                 conn.execute(
                     insert(ClipOracle).values(
-                        clip_id=clip_id, true_return=info.true_return, success=info.success
+                        clip_id=clip_id,
+                        true_return=info.true_return,
+                        success=info.success,
+                        rewards=info.rewards,
                     )
                 )
             row = _clip_by_sha(conn, experiment_id, info.sha256)

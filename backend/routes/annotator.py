@@ -165,6 +165,7 @@ async def oracle(pair_id: int, request: Request, who: Teacher):
             clip_id=clip_id,
             true_return=r.true_return if r else None,
             success=r.success if r else None,
+            rewards=r.rewards if r else None,
         )
 
     return schemas.OracleOut(pair_id=pair.id, a=view(pair.clip_a_id), b=view(pair.clip_b_id))

@@ -48,6 +48,7 @@ def pair_view(conn: Connection, request: Request, held: queue.Held) -> schemas.P
             width=getattr(row, f"{side}_width"),
             height=getattr(row, f"{side}_height"),
             env_step_start=getattr(row, f"{side}_start"),
+            env_step_end=getattr(row, f"{side}_end"),
         )
 
     left, right = ("b", "a") if held.swapped else ("a", "b")

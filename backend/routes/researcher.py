@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, HTTPException, Request, status
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 from fastapi.responses import Response, StreamingResponse
 from sqlalchemy import select, update
 
@@ -88,6 +88,20 @@ async def experiment_stats(experiment_id: int, request: Request, who: Researcher
     with db.read(engine(request)) as conn:
         exp = experiment_or_404(conn, experiment_id)
         return schemas.StatsOut(experiment=experiment_out(exp), **stats.experiment_stats(conn, exp))
+
+
+@router.get("/experiments/{experiment_id}/labels/timeline", response_model=schemas.TimelineOut)
+async def label_timeline(
+    experiment_id: int,
+    request: Request,
+    who: Researcher,
+    points: Annotated[int, Query(ge=2, le=5000)] = 400,
+):
+    """Standing labels over time, cumulative, for the dashboard's plot."""
+    with db.read(engine(request)) as conn:
+        experiment_or_404(conn, experiment_id)
+        t, labels = stats.timeline(conn, experiment_id, points)
+    return schemas.TimelineOut(t=t, labels=labels)
 
 
 @router.get("/experiments/{experiment_id}/metrics", response_model=list[schemas.MetricRecord])

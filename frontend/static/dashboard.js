@@ -100,19 +100,10 @@ async function loadExperiment(id) {
   renderExperiments();
 }
 
-/** Creation times (s) of the experiment's labels that stand (not undone), sorted. */
+/** Standing labels over time, cumulative: {t: [s], labels: [n]} (the service subsamples). */
 async function labelTimes(id) {
-  const { response } = await api.get(`/api/researcher/experiments/${id}/labels.jsonl`, {
-    raw: true,
-  });
-  const text = await response.text();
-  const times = [];
-  for (const line of text.split("\n")) {
-    if (!line) continue;
-    const row = JSON.parse(line);
-    if (row.undone_at === null) times.push(row.created_at);
-  }
-  return times.sort((a, b) => a - b);
+  const { data } = await api.get(`/api/researcher/experiments/${id}/labels/timeline?points=400`);
+  return data;
 }
 
 // --- drawing -------------------------------------------------------------------------------
@@ -223,24 +214,12 @@ function secondsBin(key) {
   return key.replace(/\d+/g, (ms) => String(Number(ms) / 1000)).replace("-", "–");
 }
 
-function renderLabelsOverTime(times) {
-  if (!times.length) {
+function renderLabelsOverTime(timeline) {
+  if (!timeline.t.length) {
     charts().labels.update(null, "No labels yet.");
     return;
   }
-  // At most ~400 points: every k-th label (and the last), cumulative.
-  const k = Math.max(1, Math.ceil(times.length / 400));
-  const xs = [];
-  const ys = [];
-  for (let i = 0; i < times.length; i += k) {
-    xs.push(times[i]);
-    ys.push(i + 1);
-  }
-  if (xs.at(-1) !== times.at(-1)) {
-    xs.push(times.at(-1));
-    ys.push(times.length);
-  }
-  charts().labels.update([xs, ys]);
+  charts().labels.update([timeline.t, timeline.labels]);
 }
 
 function renderLearning(records) {
