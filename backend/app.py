@@ -8,6 +8,7 @@ hand-offs and lock waits than the statements themselves (docs/benchmarks.md).
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 from pathlib import Path
 
@@ -24,6 +25,7 @@ from backend.security import TokenCache
 from backend.settings import ServiceSettings
 
 log = logging.getLogger("ubp2.service")
+GC_THRESHOLDS = (50_000, 50, 100)
 FRONTEND_DIR = Path(__file__).resolve().parent.parent / "frontend"
 
 
@@ -113,8 +115,16 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         app.state.engine = engine
         app.state.tokens = TokenCache()
         app.state.signing_key = settings.signing_key()
+        checkpointer = db.Checkpointer(engine).start()
+        # The cyclic collector's full scans paused the event loop for 50-100 ms now and then
+        # (the p99 of every database route; docs/benchmarks.md). Startup objects live for the
+        # whole process, so they leave the scans; and collections run less often.
+        gc.collect()
+        gc.freeze()
+        gc.set_threshold(*GC_THRESHOLDS)
         log.info("serving with database %s", engine.url.render_as_string(hide_password=True))
         yield
+        checkpointer.stop()
         engine.dispose()
 
     app = FastAPI(

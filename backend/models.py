@@ -20,6 +20,7 @@ from sqlalchemy import (
     String,
     Text,
     UniqueConstraint,
+    text,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
@@ -122,7 +123,15 @@ class Pair(Base):
     __tablename__ = "pairs"
     __table_args__ = (
         UniqueConstraint("experiment_id", "key"),
-        Index("ix_pairs_queue", "status", "score"),
+        # The queue: open pairs by score. Partial, so the walk for the next pair never passes
+        # over the (many) pairs already labelled or retired.
+        Index(
+            "ix_pairs_open",
+            text("score DESC"),
+            "id",
+            sqlite_where=text("status IN ('pending', 'leased')"),
+            postgresql_where=text("status IN ('pending', 'leased')"),
+        ),
     )
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     experiment_id: Mapped[int] = mapped_column(ForeignKey("experiments.id"), index=True)

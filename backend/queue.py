@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import random
 import time
+from collections import namedtuple
 from dataclasses import dataclass
 
 from sqlalchemy import Connection, bindparam, text
@@ -43,6 +44,65 @@ class Held:
     swapped: bool
 
 
+# --- running the statements -----------------------------------------------------------------
+
+
+_ROW_CLASSES: dict[tuple[str, ...], type] = {}
+
+
+class _RawResult:
+    """The few result methods this module uses, over a plain sqlite3 cursor."""
+
+    __slots__ = ("_cursor", "_row")
+
+    def __init__(self, cursor) -> None:
+        self._cursor = cursor
+        names = tuple(d[0] for d in cursor.description) if cursor.description else ()
+        row = _ROW_CLASSES.get(names)
+        if row is None and names:
+            row = _ROW_CLASSES[names] = namedtuple("Row", names, rename=True)
+        self._row = row
+
+    @property
+    def rowcount(self) -> int:
+        return self._cursor.rowcount
+
+    def first(self):
+        r = self._cursor.fetchone()
+        return None if r is None else self._row._make(r)
+
+    def one(self):
+        r = self.first()
+        if r is None:
+            raise LookupError("the query returned no row")
+        return r
+
+    def all(self) -> list:
+        return [self._row._make(r) for r in self._cursor.fetchall()]
+
+    def scalar(self):
+        r = self._cursor.fetchone()
+        return None if r is None else r[0]
+
+    def scalar_one(self):
+        r = self._cursor.fetchone()
+        if r is None:
+            raise LookupError("the query returned no row")
+        return r[0]
+
+    scalar_one_or_none = scalar
+
+
+def _run(conn: Connection, statement, params: dict):
+    """Execute one of this module's statements. On SQLite, straight on the driver's cursor,
+    inside the transaction SQLAlchemy opened: SQLAlchemy's per-statement work cost more than
+    SQLite's own here (docs/benchmarks.md). Statements with list parameters, and every
+    statement on other databases, go through SQLAlchemy."""
+    if conn.dialect.name == "sqlite" and statement not in _EXPANDING:
+        return _RawResult(conn.connection.driver_connection.execute(statement.text, params))
+    return conn.execute(statement, params)
+
+
 # --- leasing --------------------------------------------------------------------------------
 
 _HELD = text(
@@ -57,21 +117,30 @@ _HELD = text(
     """
 )
 
-# A slot is free when it holds no label and no unexpired lease.
+# The highest-scored open pair with a free slot (no label, no unexpired lease) that this
+# annotator neither answered nor holds. It walks `ix_pairs_open` in score order and stops at
+# the first match. (`+column` keeps SQLite from using an index on that column, which its
+# planner would otherwise pick, scanning every lease this annotator ever held.)
 _CANDIDATE_SQL = """
-    SELECT s.id, p.id AS pair_id, e.id AS experiment_id, e.budget - e.labels_count AS budget_left
-    FROM leases s
-    JOIN pairs p ON p.id = s.pair_id
+    SELECT p.id AS pair_id, e.id AS experiment_id, e.budget - e.labels_count AS budget_left,
+      (SELECT s.id FROM leases s
+       WHERE s.pair_id = p.id AND s.label_id IS NULL
+         AND (s.annotator_id IS NULL OR s.lease_expires <= :now)
+       ORDER BY s.slot LIMIT 1) AS id
+    FROM pairs p
     JOIN experiments e ON e.id = p.experiment_id
-    WHERE e.status = 'running' AND e.labels_count < e.budget
-      AND p.status IN ('pending', 'leased')
-      AND s.label_id IS NULL AND (s.annotator_id IS NULL OR s.lease_expires <= :now)
+    WHERE p.status IN ('pending', 'leased')
+      AND e.status = 'running' AND e.labels_count < e.budget
+      AND EXISTS (
+        SELECT 1 FROM leases s
+        WHERE s.pair_id = p.id AND s.label_id IS NULL
+          AND (s.annotator_id IS NULL OR s.lease_expires <= :now))
       AND NOT EXISTS (
         SELECT 1 FROM leases mine
-        WHERE mine.pair_id = p.id AND mine.annotator_id = :me
+        WHERE mine.pair_id = p.id AND +mine.annotator_id = :me
           AND (mine.label_id IS NOT NULL OR mine.lease_expires > :now))
       AND p.id NOT IN :exclude AND e.id NOT IN :skip {only}
-    ORDER BY p.score DESC, p.id, s.slot
+    ORDER BY p.score DESC, p.id
     LIMIT 1
 """
 _CANDIDATE = {
@@ -80,6 +149,8 @@ _CANDIDATE = {
     )
     for only, sql in ((False, ""), (True, "AND e.id = :experiment"))
 }
+
+_EXPANDING = set(_CANDIDATE.values())
 
 _CLAIM = text(
     """
@@ -91,7 +162,7 @@ _CLAIM = text(
 _MARK_LEASED = text("UPDATE pairs SET status = 'leased' WHERE id = :pair AND status = 'pending'")
 _ACTIVE_LEASES = text(
     """
-    SELECT count(*) FROM leases s JOIN pairs p ON p.id = s.pair_id
+    SELECT count(*) AS active FROM leases s JOIN pairs p ON p.id = s.pair_id
     WHERE p.experiment_id = :experiment AND p.status IN ('pending', 'leased')
       AND s.label_id IS NULL AND s.lease_expires > :now AND s.annotator_id <> :me
     """
@@ -108,13 +179,14 @@ _RUNNING = text(
 def _claim(conn: Connection, lease_id: int, pair_id: int, me: int, now: float, seconds: float):
     """Take one free slot (compare-and-set). Returns the lease, or None if another got it."""
     swapped = random.random() < 0.5
-    got = conn.execute(
+    got = _run(
+        conn,
         _CLAIM,
         dict(me=me, now=now, expires=now + seconds, swapped=swapped, lease=lease_id),
     )
     if got.rowcount != 1:
         return None
-    conn.execute(_MARK_LEASED, dict(pair=pair_id))
+    _run(conn, _MARK_LEASED, dict(pair=pair_id))
     return Held(lease_id, pair_id, now + seconds, swapped)
 
 
@@ -130,7 +202,7 @@ def next_pair(
     """The pair an annotator should answer next: one it already holds (so a reload shows the
     same pair), else the free slot of the highest-scored open pair. Returns (state, lease)."""
     now = time.time()
-    held = conn.execute(_HELD, dict(me=annotator_id, now=now)).all()
+    held = _run(conn, _HELD, dict(me=annotator_id, now=now)).all()
     for row in held:
         if row.pair_id not in exclude and experiment_id in (None, row.experiment_id):
             return "pair", Held(row.id, row.pair_id, row.lease_expires, bool(row.swapped))
@@ -142,14 +214,14 @@ def next_pair(
         params["experiment"] = experiment_id
     query = _CANDIDATE[experiment_id is not None]
     for _ in range(_CLAIM_TRIES):
-        row = conn.execute(query, params).first()
+        row = _run(conn, query, params).first()
         if row is None:
             break
         if row.budget_left <= _CHECK_ACTIVE_LEASES_BELOW:
             # Hand out no more open leases than the budget has labels left, so nobody
             # answers a pair whose label the budget would refuse.
-            active = conn.execute(
-                _ACTIVE_LEASES, dict(experiment=row.experiment_id, now=now, me=annotator_id)
+            active = _run(
+                conn, _ACTIVE_LEASES, dict(experiment=row.experiment_id, now=now, me=annotator_id)
             ).scalar_one()
             if active >= row.budget_left:
                 params["skip"] = [*params["skip"], row.experiment_id]
@@ -157,7 +229,8 @@ def next_pair(
         got = _claim(conn, row.id, row.pair_id, annotator_id, now, lease_seconds)
         if got is not None:
             return "pair", got
-    counts = conn.execute(
+    counts = _run(
+        conn,
         _RUNNING,
         dict(experiment=experiment_id or 0, any_experiment=int(experiment_id is None)),
     ).one()
@@ -170,7 +243,7 @@ _LEASE = text("SELECT id, pair_id, lease_expires, swapped FROM leases WHERE id =
 
 
 def lease_by_id(conn: Connection, lease_id: int) -> Held:
-    row = conn.execute(_LEASE, dict(lease=lease_id)).one()
+    row = _run(conn, _LEASE, dict(lease=lease_id)).one()
     return Held(row.id, row.pair_id, row.lease_expires, bool(row.swapped))
 
 
@@ -194,7 +267,7 @@ _PAIR_VIEW = text(
 
 def pair_view_row(conn: Connection, pair_id: int):
     """A pair with its experiment and both clips, in one row (columns a_* and b_*)."""
-    return conn.execute(_PAIR_VIEW, dict(pair=pair_id)).one()
+    return _run(conn, _PAIR_VIEW, dict(pair=pair_id)).one()
 
 
 # --- labels ---------------------------------------------------------------------------------
@@ -299,10 +372,10 @@ def submit_label(
     A concurrent duplicate of the same submission id fails the INSERT on the unique
     constraint; the caller retries the whole transaction, which then finds the winner."""
     params = dict(me=annotator_id, sub=sub.submission_id, pair=sub.pair_id)
-    pair = conn.execute(_PAIR_FOR_LABEL, params).first()
-    existing = pair.existing if pair else conn.execute(_SUBMISSION_ONLY, params).scalar()
+    pair = _run(conn, _PAIR_FOR_LABEL, params).first()
+    existing = pair.existing if pair else _run(conn, _SUBMISSION_ONLY, params).scalar()
     if existing is not None:
-        old = conn.execute(_BY_ID, dict(label=existing)).one()
+        old = _run(conn, _BY_ID, dict(label=existing)).one()
         if (old.pair_id, old.choice, old.left_clip_id) != (
             sub.pair_id,
             sub.choice,
@@ -334,7 +407,7 @@ def submit_label(
     if lease_id is None:
         # No slot of this pair is ours (our lease ran out and someone else took it, or we
         # never asked for one): take any free slot, or refuse.
-        for row in conn.execute(_FREE_SLOTS, dict(pair=pair.id, now=now)).all():
+        for row in _run(conn, _FREE_SLOTS, dict(pair=pair.id, now=now)).all():
             if _claim(conn, row.id, pair.id, annotator_id, now, lease_seconds) is not None:
                 lease_id = row.id
                 break
@@ -343,14 +416,15 @@ def submit_label(
                 "Your lease on this pair ran out and the pair went to another annotator "
                 "(or already has all its labels); your answer was not used."
             )
-    if conn.execute(_SPEND_BUDGET, dict(experiment=pair.experiment_id)).rowcount != 1:
+    if _run(conn, _SPEND_BUDGET, dict(experiment=pair.experiment_id)).rowcount != 1:
         raise ConflictError(
             "This experiment has reached its label budget; your answer was not used."
         )
     left_is_a = sub.left_clip_id == pair.clip_a_id
     right = pair.clip_b_id if left_is_a else pair.clip_a_id
     preference = _preference(sub.choice, left_is_a)
-    label_id = conn.execute(
+    label_id = _run(
+        conn,
         _INSERT_LABEL,
         dict(
             experiment=pair.experiment_id,
@@ -366,10 +440,10 @@ def submit_label(
             final=now + undo_window,
         ),
     ).scalar_one()
-    filled = conn.execute(_FILL_SLOT, dict(label=label_id, me=annotator_id, lease=lease_id))
+    filled = _run(conn, _FILL_SLOT, dict(label=label_id, me=annotator_id, lease=lease_id))
     if filled.rowcount != 1:  # pragma: no cover - the slot is ours within this transaction
         raise ConflictError("This pair's slot was taken meanwhile; please fetch the next pair.")
-    conn.execute(_COUNT_LABEL, dict(pair=pair.id))
+    _run(conn, _COUNT_LABEL, dict(pair=pair.id))
     label = LabelRow(
         label_id,
         pair.id,
@@ -417,7 +491,8 @@ def undo_label(
     """Undo a label within its window. The row stays (with `undone_at`); the budget gets the
     label back and the annotator keeps the pair's slot to answer again. Returns (label, lease)."""
     now = time.time()
-    row = conn.execute(
+    row = _run(
+        conn,
         _LAST_LABEL,
         dict(me=annotator_id, label=label_id or 0, any_label=int(label_id is None)),
     ).first()
@@ -425,12 +500,12 @@ def undo_label(
         raise NotFoundError("There is no label of yours to undo.")
     if now >= row.final_at - _UNDO_MARGIN_S:
         raise ConflictError(f"Label {row.id} can no longer be undone: its undo window has passed.")
-    if conn.execute(_MARK_UNDONE, dict(now=now, label=row.id)).rowcount != 1:
+    if _run(conn, _MARK_UNDONE, dict(now=now, label=row.id)).rowcount != 1:
         raise ConflictError(f"Label {row.id} was undone already.")  # pragma: no cover
-    conn.execute(_REFUND, dict(experiment=row.experiment_id))
-    conn.execute(_UNCOUNT, dict(pair=row.pair_id))
-    lease = conn.execute(
-        _REOPEN_SLOT, dict(now=now, expires=now + lease_seconds, label=row.id)
+    _run(conn, _REFUND, dict(experiment=row.experiment_id))
+    _run(conn, _UNCOUNT, dict(pair=row.pair_id))
+    lease = _run(
+        conn, _REOPEN_SLOT, dict(now=now, expires=now + lease_seconds, label=row.id)
     ).scalar_one_or_none()
     label = LabelRow(*row[:10], now)
     return label, lease
@@ -457,7 +532,7 @@ def feed(conn: Connection, experiment_id: int, after: int, limit: int):
     undo window (so the cursor never passes a label the agent has not seen). Undone labels are
     passed over. Returns (rows, cursor, held back, when the first held-back one is final)."""
     now = time.time()
-    rows = conn.execute(_FEED, dict(experiment=experiment_id, after=after, limit=limit)).all()
+    rows = _run(conn, _FEED, dict(experiment=experiment_id, after=after, limit=limit)).all()
     out, cursor, waiting, next_final = [], after, 0, None
     for i, row in enumerate(rows):
         if row.undone_at is not None:  # undone is final too: pass over it

@@ -34,36 +34,39 @@ from benchmarks.docs_section import write_section
 from tests.service_helpers import Service, make_mp4, upload_clip
 
 CLIENTS = 32
+THREADS = 2
 
+# wrk runs THREADS threads of CLIENTS / THREADS connections each; each request signs in as
+# the next of that thread's annotators, in turn (one Lua state per wrk thread).
 LABEL_LUA = r"""
 local tokens = {%(tokens)s}
 local first_pair = %(first_pair)d
 local n_pairs = %(n_pairs)d
 local left_clip = %(left_clip)d
-local counter = 0
+local per_thread = %(per_thread)d
 local threads = {}
 function setup(thread)
   table.insert(threads, thread)
   thread:set("id", #threads)
 end
 function init(args)
-  me = id
   sent = 0
   ok = 0
   other = 0
-  wrk.headers["Authorization"] = "Bearer " .. tokens[me]
   wrk.headers["Content-Type"] = "application/json"
-  wrk.method = "POST"
-  wrk.path = "/api/annotator/labels"
 end
 function request()
-  -- client k answers pairs k, k + CLIENTS, k + 2 CLIENTS, ...: each pair once
-  local pair = first_pair + ((me - 1) + %(clients)d * sent) %% n_pairs
+  -- annotator k (0-based) answers pairs k, k + CLIENTS, k + 2 CLIENTS, ...: each pair once
+  local k = (id - 1) * per_thread + (sent %% per_thread)
+  local round = math.floor(sent / per_thread)
+  local pair = first_pair + (k + %(clients)d * round) %% n_pairs
   local body = string.format(
     '{"submission_id":"t%%d-%%d","pair_id":%%d,"choice":"left","left_clip_id":%%d,"answer_ms":1000}',
-    me, sent, pair, left_clip)
+    k, round, pair, left_clip)
   sent = sent + 1
-  return wrk.format(nil, nil, nil, body)
+  local headers = {["Authorization"] = "Bearer " .. tokens[k + 1],
+                   ["Content-Type"] = "application/json"}
+  return wrk.format("POST", "/api/annotator/labels", headers, body)
 end
 function response(status, headers, body)
   if status == 201 or status == 200 then ok = ok + 1 else other = other + 1 end
@@ -81,19 +84,23 @@ end
 
 NEXT_LUA = r"""
 local tokens = {%(tokens)s}
+local per_thread = %(per_thread)d
 local threads = {}
 function setup(thread)
   table.insert(threads, thread)
   thread:set("id", #threads)
 end
 function init(args)
+  sent = 0
   ok = 0
   other = 0
-  wrk.headers["Authorization"] = "Bearer " .. tokens[id]
-  wrk.headers["Content-Type"] = "application/json"
-  wrk.method = "POST"
-  wrk.path = "/api/annotator/next"
-  wrk.body = "{}"
+end
+function request()
+  local k = (id - 1) * per_thread + (sent %% per_thread)
+  sent = sent + 1
+  local headers = {["Authorization"] = "Bearer " .. tokens[k + 1],
+                   ["Content-Type"] = "application/json"}
+  return wrk.format("POST", "/api/annotator/next", headers, "{}")
 end
 function response(status, headers, body)
   if status == 200 and string.find(body, '"state":"pair"', 1, true) then ok = ok + 1
@@ -157,11 +164,18 @@ def _lease_ahead(path: Path, first: int, n_pairs: int) -> None:
         conn.execute("UPDATE pairs SET status = 'leased'")
 
 
+PACE_LUA = r"""
+function delay()
+  return %(delay_ms)d
+end
+"""
+
+
 def _wrk(script: str, url: str, seconds: int) -> dict:
     with tempfile.NamedTemporaryFile("w", suffix=".lua", delete=False) as f:
         f.write(script)
     out = subprocess.run(
-        ["wrk", f"-t{CLIENTS}", f"-c{CLIENTS}", f"-d{seconds}s", "--latency", "-s", f.name, url],
+        ["wrk", f"-t{THREADS}", f"-c{CLIENTS}", f"-d{seconds}s", "--latency", "-s", f.name, url],
         capture_output=True,
         text=True,
         check=True,
@@ -178,61 +192,85 @@ def _wrk(script: str, url: str, seconds: int) -> dict:
     )
 
 
+def _label_run(root: Path, seconds: int, delay_ms: int) -> dict:
+    svc = Service(root).start()
+    try:
+        n_pairs = 2500 * seconds
+        tokens, first, left = _seed(svc, n_pairs)
+        _lease_ahead(root / "ubp2.sqlite3", first, n_pairs)
+        lua = LABEL_LUA % dict(
+            tokens=",".join(f'"{t}"' for t in tokens),
+            first_pair=first,
+            n_pairs=n_pairs,
+            left_clip=left,
+            clients=CLIENTS,
+            per_thread=CLIENTS // THREADS,
+        )
+        result = _wrk(lua + PACE_LUA % dict(delay_ms=delay_ms), svc.url, seconds)
+    finally:
+        svc.stop()
+    with sqlite3.connect(root / "ubp2.sqlite3") as conn:
+        rows = conn.execute("SELECT count(*) FROM labels").fetchone()[0]
+        distinct = conn.execute(
+            "SELECT count(DISTINCT annotator_id || ':' || submission_id) FROM labels"
+        ).fetchone()[0]
+    result.update(rows=rows, distinct=distinct)
+    return result
+
+
+def _next_run(root: Path, seconds: int, delay_ms: int) -> dict:
+    svc = Service(root, env={"UBP2_LEASE_SECONDS": "0.001"}).start()
+    try:
+        tokens, _, _ = _seed(svc, 2000)
+        lua = NEXT_LUA % dict(
+            tokens=",".join(f'"{t}"' for t in tokens), per_thread=CLIENTS // THREADS
+        )
+        return _wrk(lua + PACE_LUA % dict(delay_ms=delay_ms), svc.url, seconds)
+    finally:
+        svc.stop()
+
+
 def run(seconds: int) -> dict:
     if shutil.which("wrk") is None:
         sys.exit("wrk is not installed: apt-get install wrk")
-    results = {}
     with tempfile.TemporaryDirectory() as tmp:
-        svc = Service(Path(tmp) / "labels").start()
-        try:
-            n_pairs = 2500 * seconds
-            tokens, first, left = _seed(svc, n_pairs)
-            _lease_ahead(Path(tmp) / "labels" / "ubp2.sqlite3", first, n_pairs)
-            lua = LABEL_LUA % dict(
-                tokens=",".join(f'"{t}"' for t in tokens),
-                first_pair=first,
-                n_pairs=n_pairs,
-                left_clip=left,
-                clients=CLIENTS,
-            )
-            results["labels"] = _wrk(lua, svc.url, seconds)
-        finally:
-            svc.stop()
-        with sqlite3.connect(Path(tmp) / "labels" / "ubp2.sqlite3") as conn:
-            rows = conn.execute("SELECT count(*) FROM labels").fetchone()[0]
-            distinct = conn.execute(
-                "SELECT count(DISTINCT annotator_id || ':' || submission_id) FROM labels"
-            ).fetchone()[0]
-        results["labels"].update(rows=rows, distinct=distinct)
-
-        svc = Service(Path(tmp) / "next", env={"UBP2_LEASE_SECONDS": "0.001"}).start()
-        try:
-            tokens, _, _ = _seed(svc, 2000)
-            lua = NEXT_LUA % dict(tokens=",".join(f'"{t}"' for t in tokens))
-            results["next"] = _wrk(lua, svc.url, seconds)
-        finally:
-            svc.stop()
-    return results
+        root = Path(tmp)
+        return {
+            "labels, as fast as it goes": _label_run(root / "l0", seconds, 0),
+            "labels, 32 clients pacing 1,000 req/s": _label_run(root / "l1", seconds, 21),
+            "next, as fast as it goes": _next_run(root / "n0", seconds, 0),
+            "next, 32 clients pacing 500 req/s": _next_run(root / "n1", seconds, 56),
+        }
 
 
 def report(results: dict, seconds: int) -> str:
-    lab, nxt = results["labels"], results["next"]
-    lost = lab["ok"] - lab["rows"]
     lines = [
         f"Machine: {platform.machine()}, 2 cores; one uvicorn worker (uvloop, httptools), SQLite "
-        f"WAL; wrk with {CLIENTS} connections for {seconds} s each, on the same 2 cores.",
+        f"WAL; wrk with {CLIENTS} connections ({THREADS} threads) for {seconds} s per run, on the "
+        "same 2 cores; each connection's requests sign in as different annotators in turn. "
+        "'As fast as it goes': each connection sends its next request when the answer arrives "
+        "(the server saturated, so latency is mostly queueing). 'Pacing': each connection waits "
+        "a fixed think time after each answer, so the offered load is about the target rate.",
         "",
-        "| route | req/s | p50 ms | p99 ms | 2xx | other | target |",
-        "|---|---|---|---|---|---|---|",
-        f"| POST /api/annotator/labels | {lab['rps']:.0f} | {lab['p50_ms']:.1f} | "
-        f"{lab['p99_ms']:.1f} | {lab['ok']} | {lab['other']} | ≥ 1,000 req/s, p99 ≤ 50 ms |",
-        f"| POST /api/annotator/next | {nxt['rps']:.0f} | {nxt['p50_ms']:.1f} | "
-        f"{nxt['p99_ms']:.1f} | {nxt['ok']} | {nxt['other']} | ≥ 500 req/s |",
-        "",
-        f"After the label run: {lab['rows']} label rows for {lab['ok']} accepted answers "
-        f"({lost} lost or extra), {lab['distinct']} distinct submissions (no duplicates: "
-        f"{lab['distinct'] == lab['rows']}).",
+        "| run | req/s | p50 ms | p99 ms | 2xx | other |",
+        "|---|---|---|---|---|---|",
     ]
+    for name, r in results.items():
+        lines.append(
+            f"| {name} | {r['rps']:.0f} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | {r['ok']} | "
+            f"{r['other']} |"
+        )
+    lines.append("")
+    for name, r in results.items():
+        if "rows" not in r:
+            continue
+        extra = r["rows"] - r["ok"]
+        lines.append(
+            f"- {name}: {r['rows']} label rows for {r['ok']} answers wrk counted as accepted; "
+            f"the {extra} more were in flight when wrk stopped (at most one per connection: "
+            f"{extra <= CLIENTS}); {r['distinct']} distinct submissions (no duplicate: "
+            f"{r['distinct'] == r['rows']})."
+        )
     return "\n".join(lines)
 
 

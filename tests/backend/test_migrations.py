@@ -9,13 +9,34 @@ from sqlalchemy import inspect
 from backend import db
 from backend.models import Base
 
+# Alembic cannot compare expression indexes (`score DESC`) with what it reflects; that one is
+# checked by its definition instead.
+EXPRESSION_INDEXES = {"ix_pairs_open"}
+
+
+def _skip_expression_indexes(obj, name, type_, reflected, compare_to):
+    return not (type_ == "index" and name in EXPRESSION_INDEXES)
+
 
 def test_migrations_and_models_agree(database_url):
     engine = db.make_engine(database_url)
     with engine.connect() as conn:
-        diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
+        context = MigrationContext.configure(
+            conn, opts={"include_object": _skip_expression_indexes}
+        )
+        diff = compare_metadata(context, Base.metadata)
+        if engine.dialect.name == "sqlite":
+            definition = conn.exec_driver_sql(
+                "SELECT sql FROM sqlite_master WHERE name = 'ix_pairs_open'"
+            ).scalar_one()
+        else:
+            definition = conn.exec_driver_sql(
+                "SELECT indexdef FROM pg_indexes WHERE indexname = 'ix_pairs_open'"
+            ).scalar_one()
     engine.dispose()
     assert diff == []
+    normalized = " ".join(definition.replace('"', "").split()).lower()
+    assert "score desc, id" in normalized and "pending" in normalized and "where" in normalized
 
 
 def test_upgrade_from_empty_and_downgrade_to_empty(tmp_path):
