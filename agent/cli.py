@@ -220,6 +220,100 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _token(args: argparse.Namespace) -> str:
+    import os
+
+    token = args.token or os.environ.get("UBP2_TOKEN")
+    if not token:
+        raise ConfigError("give the account's token with --token or UBP2_TOKEN")
+    return token
+
+
+def _cmd_agent(args: argparse.Namespace) -> int:
+    import json
+    from dataclasses import asdict
+
+    from agent.render import RenderConfig
+    from agent.service import HttpFeedback, ServiceClient, ServiceError
+    from agent.train import Trainer
+
+    config = _train_config(args)
+    r = config.run
+    name = args.experiment or f"{r.task}-{config.method}-s{r.seed}"
+    render = RenderConfig(width=args.clip_size, height=args.clip_size, fps=args.clip_fps)
+    client = ServiceClient(args.server, _token(args))
+    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        feedback = HttpFeedback(
+            client,
+            _token(args),
+            dict(
+                name=name,
+                task=r.task,
+                method=config.method,
+                config=config.to_dict(),
+                budget=config.query.budget,
+                description=args.description,
+            ),
+            render=render,
+            action_repeat=r.action_repeat,
+            seed=r.seed,
+            workers=args.render_workers,
+            log_path=args.out / "labels_used.jsonl",
+        )
+    except ServiceError as exc:
+        raise ConfigError(str(exc)) from None
+    resume = not args.fresh and (args.out / "checkpoint" / "trainer.json").exists()
+    print(
+        f"agent on {r.task} ({config.method}), experiment {name!r} (id {feedback.experiment_id}) "
+        f"at {args.server}; {'resuming from' if resume else 'run folder'} {args.out}",
+        flush=True,
+    )
+    try:
+        trainer = Trainer(config, args.out, feedback, resume=resume)
+        summary = trainer.run()
+    finally:
+        feedback.close()
+    summary["upload_seconds"] = feedback.upload_seconds
+    summary["render"] = asdict(render)
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(json.dumps({k: v for k, v in summary.items() if k != "upload_seconds"}, indent=2))
+    return 0
+
+
+def _cmd_teacher(args: argparse.Namespace) -> int:
+    from agent.service import ServiceClient, run_teacher
+    from agent.teachers import make_teacher
+
+    teacher = make_teacher(args.teacher, seed=args.seed)
+    client = ServiceClient(args.server, _token(args))
+    print(f"teacher {args.teacher!r} answering at {args.server}", flush=True)
+    try:
+        given = run_teacher(
+            client,
+            teacher,
+            pace_s=args.pace,
+            experiment_id=args.experiment_id,
+            max_labels=args.max_labels,
+            until_budget_reached=args.until_done,
+        )
+    finally:
+        client.close()
+    print(f"teacher gave {given} labels")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from agent.demo import run_demo
+
+    return run_demo(args)
+
+
+def _add_client_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--server", default="http://127.0.0.1:8000", help="the labeling service")
+    parser.add_argument("--token", help="this account's token (or UBP2_TOKEN)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ubp2", description="UBP2: preference-based RL with people in the loop.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
@@ -240,9 +334,42 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_commands(sub)
 
-    demo = sub.add_parser("demo", help="the main job; for now: render a sample clip pair")
-    _add_render_options(demo)
-    demo.set_defaults(run=_cmd_render_pair)
+    agent = sub.add_parser("agent", help="the agent worker: UBP2 with people via the service")
+    _add_train_options(agent)
+    _add_client_options(agent)
+    agent.add_argument("--experiment", help="experiment name (default TASK-METHOD-sSEED)")
+    agent.add_argument(
+        "--description",
+        default="Which clip shows the robot closer to doing the task well?",
+        help="what 'better' means, shown to annotators",
+    )
+    agent.add_argument("--clip-size", type=int, default=224, help="clip width and height")
+    agent.add_argument("--clip-fps", type=int, default=10, help="clip frame rate")
+    agent.add_argument("--render-workers", type=int, default=1, help="render processes")
+    agent.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    agent.set_defaults(run=_cmd_agent, out=Path("data/agent"))
+
+    teacher = sub.add_parser("teacher", help="a scripted teacher answering through the service")
+    _add_client_options(teacher)
+    teacher.add_argument("--teacher", default="oracle", help="oracle, noisy, myopic, mistake, ...")
+    teacher.add_argument("--seed", type=int, default=0)
+    teacher.add_argument("--pace", type=float, default=0.0, help="seconds per answer")
+    teacher.add_argument("--experiment-id", type=int, help="only this experiment's pairs")
+    teacher.add_argument("--max-labels", type=int, help="stop after this many")
+    teacher.add_argument("--until-done", action="store_true", help="stop at budget reached")
+    teacher.set_defaults(run=_cmd_teacher)
+
+    demo = sub.add_parser(
+        "demo", help="the main job: service + UBP2 agent on door-close-v3, ready for labelling"
+    )
+    demo.add_argument("--data-dir", type=Path, default=Path("data/demo"))
+    demo.add_argument("--port", type=int, default=8000)
+    demo.add_argument("--task", default="door-close-v3")
+    demo.add_argument("--teacher", help="also start this scripted teacher (e.g. oracle)")
+    demo.add_argument("--budget", type=int, default=200)
+    demo.add_argument("--env-steps", type=int, default=100_000)
+    demo.add_argument("--fresh", action="store_true", help="start the agent over")
+    demo.set_defaults(run=_cmd_demo)
     return parser
 
 
@@ -253,6 +380,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
+    logging.getLogger("httpx").setLevel(logging.WARNING)
     try:
         return int(args.run(args))
     except (ConfigError, ServiceCommandError) as exc:

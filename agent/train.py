@@ -14,7 +14,7 @@ import math
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -71,6 +71,8 @@ class LoopState:
     planning: bool = True
     switch_env_step: int | None = None
     wall_s: float = 0.0
+    round_first_query: list[int] = field(default_factory=list)
+    """The first query id of each round asked (to retire pairs left unanswered too long)."""
 
 
 ProgressCallback = Callable[[dict], None]
@@ -89,6 +91,9 @@ class Trainer:
         self.config = config.validate()
         self.out = Path(out_dir)
         self.feedback = feedback
+        # A remote source (people) is asked at episode ends, with a checkpoint right after,
+        # so a resumed run knows every pair it ever put in front of them.
+        self._remote = bool(getattr(feedback, "remote", False))
         self.progress = progress
         r = config.run
         torch.set_num_threads(r.threads)
@@ -127,9 +132,16 @@ class Trainer:
             self._write_row(row)
             if self.progress:
                 self.progress(row)
-            if s.env_step >= s.next_checkpoint_env_step or s.env_step >= r.env_steps:
+            if hasattr(self.feedback, "report"):
+                self.feedback.report(row)
+            asked = self._remote and self._ask_and_learn(select=True)
+            if asked or s.env_step >= s.next_checkpoint_env_step or s.env_step >= r.env_steps:
                 self._save_checkpoint()
-                s.next_checkpoint_env_step += r.checkpoint_every_env_steps
+                if s.env_step >= s.next_checkpoint_env_step:
+                    s.next_checkpoint_env_step += r.checkpoint_every_env_steps
+        if hasattr(self.feedback, "finish"):
+            self._learn_from(self.feedback.finish())
+            self._save_checkpoint()
         summary = self._summary()
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary
@@ -166,7 +178,7 @@ class Trainer:
                     t0 = time.perf_counter()
                     losses.append(agent.update(self.buffer))
                     update_ms.append((time.perf_counter() - t0) * 1000)
-            self._ask_and_learn()
+            self._ask_and_learn(select=not self._remote)
             obs = result.obs
             if result.truncated or s.env_step >= r.env_steps:
                 break
@@ -194,33 +206,63 @@ class Trainer:
                 row[key] = f"{np.mean([m[key] for m in losses]):.4g}"
         return row
 
-    def _ask_and_learn(self) -> None:
+    def _ask_and_learn(self, select: bool = True) -> bool:
+        """Poll for answers and learn from them; when `select` and a round is due, ask the
+        next round of queries. Returns whether queries were asked."""
         s, q = self.state, self.config.query
-        if s.planning and s.env_step >= s.next_round_env_step and self.budget.remaining > 0:
+        asked = False
+        due = s.planning and s.next_round_env_step <= s.env_step < self.config.run.env_steps
+        if select and due:
+            self._retire_stale()
+        if select and due and self.budget.remaining > 0:
             count = self.budget.grant(q.queries_per_round)
             if count and len(self.buffer.valid_starts(q.segment_length)) > 0:
                 pairs = self.agent.select_queries(self.buffer, count, s.next_query_id)
+                s.round_first_query.append(s.next_query_id)
                 s.next_query_id += len(pairs)
                 self.budget.record_asked(len(pairs))
                 self.outstanding.update({p.query_id: p for p in pairs})
                 self.feedback.submit(pairs, self.buffer)
+                asked = bool(pairs)
                 log.info("asked %d queries at env step %d", len(pairs), s.env_step)
+        if select and due:
             s.next_round_env_step += q.round_every_env_steps
-        answers = self.feedback.poll()
-        if answers:
-            for answer in answers:
-                pair = self.outstanding.pop(answer.query_id, None)
-                if pair is None:
-                    log.warning("ignoring an answer to unknown query %d", answer.query_id)
-                    continue
-                self.budget.record_answer(answer)
-                self.agent.labels.add(pair, answer)
-            metrics = self.agent.train_reward(self.buffer)
-            log.info("reward model: %s, %d labels", metrics, len(self.agent.labels))
+        self._learn_from(self.feedback.poll())
         if s.planning and self.budget.spent:
             s.planning = False
             s.switch_env_step = s.env_step
             log.info("preference budget spent at env step %d: acting with the policy", s.env_step)
+        return asked
+
+    def _learn_from(self, answers) -> None:
+        if not answers:
+            return
+        for answer in answers:
+            pair = self.outstanding.pop(answer.query_id, None)
+            if pair is None:
+                log.warning("ignoring an answer to unknown query %d", answer.query_id)
+                continue
+            self.budget.record_answer(answer)
+            self.agent.labels.add(pair, answer)
+        metrics = self.agent.train_reward(self.buffer)
+        log.info("reward model: %s, %d labels", metrics, len(self.agent.labels))
+
+    def _retire_stale(self) -> None:
+        """Withdraw queries still unanswered after `stale_rounds` further rounds were due
+        (people skipped them, or they wait behind newer, more informative ones); the budget
+        gets them back to ask anew."""
+        s, rounds = self.state, self.config.query.stale_rounds
+        if not hasattr(self.feedback, "retire") or len(s.round_first_query) < rounds:
+            return
+        cutoff = s.round_first_query[-rounds]
+        stale = sorted(qid for qid in self.outstanding if qid < cutoff)
+        if not stale:
+            return
+        withdrawn = self.feedback.retire(stale)
+        for qid in withdrawn:
+            self.outstanding.pop(qid, None)
+        self.budget.record_withdrawn(len(withdrawn))
+        log.info("withdrew %d queries left unanswered for %d rounds", len(withdrawn), rounds)
 
     # --- evaluation ---------------------------------------------------------------------
     def _evaluate(self) -> dict:
@@ -329,6 +371,8 @@ class Trainer:
         self.buffer.load(folder / "buffer.npz")
         for _ in range(self.state.episode):  # replay the goal sequence to where it stopped
             self.env.reset()
+        if hasattr(self.feedback, "resubmit"):
+            self.feedback.resubmit(list(self.outstanding.values()), self.buffer)
         self._truncate_metrics(self.state.env_step)
         log.info("resumed at env step %d", self.state.env_step)
 

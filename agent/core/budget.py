@@ -45,6 +45,12 @@ class PreferenceBudget:
             )
         self.asked += count
 
+    def record_withdrawn(self, count: int) -> None:
+        """Queries withdrawn unanswered (e.g. retired by the labeling service): asked again."""
+        if count > self.outstanding:
+            raise BudgetExceededError(f"withdrawing {count} of {self.outstanding} outstanding")
+        self.asked -= count
+
     def record_answer(self, answer: Answer) -> None:
         if self.answered >= self.asked:
             raise BudgetExceededError("an answer arrived for a query that was never asked")

@@ -85,6 +85,10 @@ class ReplayBuffer:
         """True per-step rewards of a segment: for the scripted teacher and evaluation only."""
         return self._oracle_rewards[segment.indices()].copy()
 
+    def oracle_success(self, segment: Segment) -> bool:
+        """Whether the task was solved at any step of the segment (teacher and evaluation)."""
+        return bool(self._oracle_success[segment.indices()].any())
+
     def oracle_pair(self, first: Segment, second: Segment) -> OracleSegments:
         return OracleSegments(self.oracle_rewards(first), self.oracle_rewards(second))
 

@@ -101,6 +101,9 @@ class QueryConfig:
     """Environment step of the first query round (after random exploration)."""
     round_every_env_steps: int = 5000
     """Environment steps between query rounds."""
+    stale_rounds: int = 2
+    """A query a remote source (people) left unanswered while this many later rounds came due
+    is withdrawn and its budget asked anew."""
     candidates_per_query: int = 10
     """Candidate pairs drawn from the whole buffer per query asked (B-Pref uses 10)."""
     promise_weight: float = 0.5
