@@ -5,7 +5,10 @@ ARG TORCH_INDEX_URL=""
 WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY scripts ./scripts
+COPY frontend ./frontend
 COPY agent ./agent
 COPY backend ./backend
+COPY migrations ./migrations
 RUN TORCH_INDEX_URL="$TORCH_INDEX_URL" ./scripts/setup.sh && rm -rf /var/lib/apt/lists/*
 ENV PATH="/app/.venv/bin:${PATH}" MUJOCO_GL=egl
+EXPOSE 8000

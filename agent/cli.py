@@ -363,6 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
         "demo", help="the main job: service + UBP2 agent on door-close-v3, ready for labelling"
     )
     demo.add_argument("--data-dir", type=Path, default=Path("data/demo"))
+    demo.add_argument("--host", default="127.0.0.1", help="address the service listens on")
     demo.add_argument("--port", type=int, default=8000)
     demo.add_argument("--task", default="door-close-v3")
     demo.add_argument("--teacher", help="also start this scripted teacher (e.g. oracle)")

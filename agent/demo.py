@@ -70,7 +70,17 @@ def run_demo(args) -> int:
     procs: list[tuple[str, subprocess.Popen]] = []
     try:
         service = subprocess.Popen(
-            [sys.executable, "-m", "backend", "serve", "--port", str(args.port)], env=env
+            [
+                sys.executable,
+                "-m",
+                "backend",
+                "serve",
+                "--host",
+                args.host,
+                "--port",
+                str(args.port),
+            ],
+            env=env,
         )
         procs.append(("service", service))
         _wait_for(url, service)
