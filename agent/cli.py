@@ -231,6 +231,7 @@ def _token(args: argparse.Namespace) -> str:
 
 def _cmd_agent(args: argparse.Namespace) -> int:
     import json
+    import time
     from dataclasses import asdict
 
     from agent.render import RenderConfig
@@ -239,7 +240,15 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
     config = _train_config(args)
     r = config.run
-    name = args.experiment or f"{r.task}-{config.method}-s{r.seed}"
+    resume = not args.fresh and (args.out / "checkpoint" / "trainer.json").exists()
+    # A resumed run keeps its experiment; a new one gets a new experiment (pair keys are
+    # query ids, which start again at 0), unless named explicitly.
+    marker = args.out / "experiment.json"
+    if resume and marker.exists():
+        name = json.loads(marker.read_text())["name"]
+    else:
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        name = args.experiment or f"{r.task}-{config.method}-s{r.seed}-{stamp}"
     render = RenderConfig(width=args.clip_size, height=args.clip_size, fps=args.clip_fps)
     client = ServiceClient(args.server, _token(args))
     args.out.mkdir(parents=True, exist_ok=True)
@@ -263,7 +272,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
         )
     except ServiceError as exc:
         raise ConfigError(str(exc)) from None
-    resume = not args.fresh and (args.out / "checkpoint" / "trainer.json").exists()
+    marker.write_text(json.dumps({"name": name, "id": feedback.experiment_id}))
     print(
         f"agent on {r.task} ({config.method}), experiment {name!r} (id {feedback.experiment_id}) "
         f"at {args.server}; {'resuming from' if resume else 'run folder'} {args.out}",
@@ -337,7 +346,9 @@ def build_parser() -> argparse.ArgumentParser:
     agent = sub.add_parser("agent", help="the agent worker: UBP2 with people via the service")
     _add_train_options(agent)
     _add_client_options(agent)
-    agent.add_argument("--experiment", help="experiment name (default TASK-METHOD-sSEED)")
+    agent.add_argument(
+        "--experiment", help="experiment name (default TASK-METHOD-sSEED-DATE-TIME of the start)"
+    )
     agent.add_argument(
         "--description",
         default="Which clip shows the robot closer to doing the task well?",
