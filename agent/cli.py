@@ -262,6 +262,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 method=config.method,
                 config=config.to_dict(),
                 budget=config.query.budget,
+                gold_fraction=args.gold_fraction,
                 description=args.description,
             ),
             render=render,
@@ -305,6 +306,7 @@ def _cmd_teacher(args: argparse.Namespace) -> int:
             experiment_id=args.experiment_id,
             max_labels=args.max_labels,
             until_budget_reached=args.until_done,
+            gold_only=args.gold_only,
         )
     finally:
         client.close()
@@ -354,6 +356,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="Which clip shows the robot closer to doing the task well?",
         help="what 'better' means, shown to annotators",
     )
+    agent.add_argument(
+        "--gold-fraction",
+        type=float,
+        default=0.0,
+        help="share of pairs the teacher role answers too, to score people (0-1)",
+    )
     agent.add_argument("--clip-size", type=int, default=224, help="clip width and height")
     agent.add_argument("--clip-fps", type=int, default=10, help="clip frame rate")
     agent.add_argument("--render-workers", type=int, default=1, help="render processes")
@@ -368,6 +376,9 @@ def build_parser() -> argparse.ArgumentParser:
     teacher.add_argument("--experiment-id", type=int, help="only this experiment's pairs")
     teacher.add_argument("--max-labels", type=int, help="stop after this many")
     teacher.add_argument("--until-done", action="store_true", help="stop at budget reached")
+    teacher.add_argument(
+        "--gold-only", action="store_true", help="answer only gold pairs (to score people)"
+    )
     teacher.set_defaults(run=_cmd_teacher)
 
     demo = sub.add_parser(

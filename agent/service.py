@@ -497,6 +497,7 @@ def run_teacher(
     stop: threading.Event | None = None,
     idle_s: float = 1.0,
     until_budget_reached: bool = False,
+    gold_only: bool = False,
     on_label: Callable[[dict], None] | None = None,
 ) -> int:
     """Answer pairs as a scripted teacher until stopped (or `max_labels`, or the budget is
@@ -505,7 +506,11 @@ def run_teacher(
     given = 0
     returns: list[float] = []
     while not stop.is_set() and (max_labels is None or given < max_labels):
-        nxt = client.call("POST", "/api/annotator/next", json={"experiment_id": experiment_id})
+        nxt = client.call(
+            "POST",
+            "/api/annotator/next",
+            json={"experiment_id": experiment_id, "gold_only": gold_only},
+        )
         if nxt["state"] != "pair":
             if until_budget_reached and nxt["state"] == "budget_reached":
                 break

@@ -248,21 +248,34 @@ class Trainer:
         log.info("reward model: %s, %d labels", metrics, len(self.agent.labels))
 
     def _retire_stale(self) -> None:
-        """Withdraw queries still unanswered after `stale_rounds` further rounds were due
-        (people skipped them, or they wait behind newer, more informative ones); the budget
-        gets them back to ask anew."""
-        s, rounds = self.state, self.config.query.stale_rounds
-        if not hasattr(self.feedback, "retire") or len(s.round_first_query) < rounds:
+        """Withdraw queries a remote source (people) has not answered that are no longer worth
+        asking: those still open after `stale_rounds` further rounds came due (skipped, or
+        behind newer ones), and those the reward model has made uninformative (its members'
+        disagreement fell below `uninformative_fraction` of what it was when asked). Their
+        budget is asked anew."""
+        s, q = self.state, self.config.query
+        if not hasattr(self.feedback, "retire") or not self.outstanding:
             return
-        cutoff = s.round_first_query[-rounds]
-        stale = sorted(qid for qid in self.outstanding if qid < cutoff)
+        cutoff = (
+            s.round_first_query[-q.stale_rounds]
+            if len(s.round_first_query) >= q.stale_rounds
+            else -1
+        )
+        open_pairs = list(self.outstanding.values())
+        now = self.agent.pair_disagreement(self.buffer, open_pairs)
+        stale = sorted(
+            p.query_id
+            for p, spread in zip(open_pairs, now, strict=True)
+            if p.query_id < cutoff
+            or (p.uncertainty > 0 and spread < q.uninformative_fraction * p.uncertainty)
+        )
         if not stale:
             return
         withdrawn = self.feedback.retire(stale)
         for qid in withdrawn:
             self.outstanding.pop(qid, None)
         self.budget.record_withdrawn(len(withdrawn))
-        log.info("withdrew %d queries left unanswered for %d rounds", len(withdrawn), rounds)
+        log.info("withdrew %d unanswered queries (stale or uninformative)", len(withdrawn))
 
     # --- evaluation ---------------------------------------------------------------------
     def _evaluate(self) -> dict:

@@ -72,6 +72,9 @@ class Experiment(Base):
     budget: Mapped[int] = mapped_column(Integer)
     # Labels wanted per pair (1: every pair goes to one annotator).
     redundancy: Mapped[int] = mapped_column(Integer, default=1)
+    # Share of pairs made gold: one more slot, reserved for the teacher role, whose answer
+    # then scores the people who answered the same pair.
+    gold_fraction: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
     description: Mapped[str] = mapped_column(Text, default="")
     status: Mapped[str] = mapped_column(String(16), default="running")
     # Accepted, not undone labels; the budget check updates it atomically.
@@ -142,6 +145,7 @@ class Pair(Base):
     score: Mapped[float] = mapped_column(Float)
     uncertainty: Mapped[float | None] = mapped_column(Float, nullable=True)
     round: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    # A gold pair's last slot (slot labels_needed - 1) is the teacher's; the others are people's.
     gold: Mapped[bool] = mapped_column(Boolean, default=False)
     status: Mapped[str] = mapped_column(String(16), default="pending")
     labels_needed: Mapped[int] = mapped_column(Integer, default=1)

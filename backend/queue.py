@@ -117,6 +117,10 @@ _HELD = text(
     """
 )
 
+# Which slots a caller may take: a gold pair's last slot is the teacher role's, its other
+# slots are people's; every slot of an ordinary pair is anyone's.
+_SLOT_FOR_ROLE = "(p.gold = :no OR (s.slot = p.labels_needed - 1) = (:teacher = 1))"
+
 # The highest-scored open pair with a free slot (no label, no unexpired lease) that this
 # annotator neither answered nor holds. It walks `ix_pairs_open` in score order and stops at
 # the first match. (`+column` keeps SQLite from using an index on that column, which its
@@ -125,7 +129,7 @@ _CANDIDATE_SQL = """
     SELECT p.id AS pair_id, e.id AS experiment_id, e.budget - e.labels_count AS budget_left,
       (SELECT s.id FROM leases s
        WHERE s.pair_id = p.id AND s.label_id IS NULL
-         AND (s.annotator_id IS NULL OR s.lease_expires <= :now)
+         AND (s.annotator_id IS NULL OR s.lease_expires <= :now) AND {role}
        ORDER BY s.slot LIMIT 1) AS id
     FROM pairs p
     JOIN experiments e ON e.id = p.experiment_id
@@ -134,7 +138,8 @@ _CANDIDATE_SQL = """
       AND EXISTS (
         SELECT 1 FROM leases s
         WHERE s.pair_id = p.id AND s.label_id IS NULL
-          AND (s.annotator_id IS NULL OR s.lease_expires <= :now))
+          AND (s.annotator_id IS NULL OR s.lease_expires <= :now) AND {role})
+      AND (:gold_only = 0 OR p.gold = :yes)
       AND NOT EXISTS (
         SELECT 1 FROM leases mine
         WHERE mine.pair_id = p.id AND +mine.annotator_id = :me
@@ -144,7 +149,7 @@ _CANDIDATE_SQL = """
     LIMIT 1
 """
 _CANDIDATE = {
-    only: text(_CANDIDATE_SQL.format(only=sql)).bindparams(
+    only: text(_CANDIDATE_SQL.format(only=sql, role=_SLOT_FOR_ROLE)).bindparams(
         bindparam("exclude", expanding=True), bindparam("skip", expanding=True)
     )
     for only, sql in ((False, ""), (True, "AND e.id = :experiment"))
@@ -198,6 +203,8 @@ def next_pair(
     experiment_id: int | None,
     lease_seconds: float,
     max_leases: int,
+    teacher: bool = False,
+    gold_only: bool = False,
 ) -> tuple[str, Held | None]:
     """The pair an annotator should answer next: one it already holds (so a reload shows the
     same pair), else the free slot of the highest-scored open pair. Returns (state, lease)."""
@@ -209,7 +216,16 @@ def next_pair(
     if len(held) >= max_leases:
         return "too_many_leases", None
 
-    params = dict(me=annotator_id, now=now, exclude=list(exclude), skip=[])
+    params = dict(
+        me=annotator_id,
+        now=now,
+        exclude=list(exclude),
+        skip=[],
+        teacher=int(teacher),
+        no=False,
+        yes=True,
+        gold_only=int(gold_only),
+    )
     if experiment_id is not None:
         params["experiment"] = experiment_id
     query = _CANDIDATE[experiment_id is not None]
@@ -320,10 +336,11 @@ _SUBMISSION_ONLY = text(
     "SELECT id AS existing FROM labels WHERE annotator_id = :me AND submission_id = :sub"
 )
 _FREE_SLOTS = text(
-    """
-    SELECT id FROM leases
-    WHERE pair_id = :pair AND label_id IS NULL AND (annotator_id IS NULL OR lease_expires <= :now)
-    ORDER BY slot
+    f"""
+    SELECT s.id FROM leases s JOIN pairs p ON p.id = s.pair_id
+    WHERE s.pair_id = :pair AND s.label_id IS NULL
+      AND (s.annotator_id IS NULL OR s.lease_expires <= :now) AND {_SLOT_FOR_ROLE}
+    ORDER BY s.slot
     """
 )
 _SPEND_BUDGET = text(
@@ -366,6 +383,7 @@ def submit_label(
     *,
     undo_window: float,
     lease_seconds: float,
+    teacher: bool = False,
 ) -> tuple[LabelRow, bool]:
     """Accept one label. Returns (label, duplicate). Raises ConflictError or NotFoundError.
 
@@ -407,7 +425,8 @@ def submit_label(
     if lease_id is None:
         # No slot of this pair is ours (our lease ran out and someone else took it, or we
         # never asked for one): take any free slot, or refuse.
-        for row in _run(conn, _FREE_SLOTS, dict(pair=pair.id, now=now)).all():
+        free = dict(pair=pair.id, now=now, teacher=int(teacher), no=False)
+        for row in _run(conn, _FREE_SLOTS, free).all():
             if _claim(conn, row.id, pair.id, annotator_id, now, lease_seconds) is not None:
                 lease_id = row.id
                 break

@@ -54,6 +54,9 @@ class ExperimentCreate(Strict):
     config: dict[str, Any] = Field(default_factory=dict)
     budget: int = Field(ge=1, le=1_000_000, description="labels this experiment may collect")
     redundancy: int = Field(1, ge=1, le=10, description="labels wanted per pair")
+    gold_fraction: float = Field(
+        0.0, ge=0, le=1, description="share of pairs also answered by the teacher role (gold)"
+    )
     description: str = Field("", max_length=4000, description="what 'better' means, for people")
 
 
@@ -70,6 +73,7 @@ class ExperimentOut(BaseModel):
     config: dict[str, Any]
     budget: int
     redundancy: int
+    gold_fraction: float
     description: str
     status: ExperimentStatus
     labels_count: int
@@ -174,6 +178,7 @@ class NextRequest(Strict):
         default_factory=list, max_length=20, description="pair ids the client already holds"
     )
     experiment_id: int | None = None
+    gold_only: bool = Field(False, description="teacher role: only gold pairs' teacher slots")
 
 
 class ClipView(BaseModel):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -290,6 +291,16 @@ class UBP2Agent:
             )
             for j, i in enumerate(chosen)
         ]
+
+    def pair_disagreement(self, buffer: ReplayBuffer, pairs: Sequence[QueryPair]) -> np.ndarray:
+        """Std over reward members of P(σ¹ ≻ σ⁰) for `pairs` under the current reward model."""
+        if not pairs:
+            return np.zeros(0)
+        length = pairs[0].first.length
+        starts = np.asarray([p.first.start for p in pairs] + [p.second.start for p in pairs])
+        returns = self.segment_returns(buffer, starts, length)
+        m = len(pairs)
+        return disagreement_score(preference_probabilities(returns[:, :m], returns[:, m:])).numpy()
 
     @torch.no_grad()
     def reward_accuracy(

@@ -104,6 +104,9 @@ class QueryConfig:
     stale_rounds: int = 2
     """A query a remote source (people) left unanswered while this many later rounds came due
     is withdrawn and its budget asked anew."""
+    uninformative_fraction: float = 0.25
+    """A query still unanswered whose reward-member disagreement fell below this fraction of
+    what it was when asked (the model has learned what the label would say) is withdrawn."""
     candidates_per_query: int = 10
     """Candidate pairs drawn from the whole buffer per query asked (B-Pref uses 10)."""
     promise_weight: float = 0.5

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import time
 from typing import Annotated, Literal
 
@@ -166,6 +167,15 @@ def _clip_out(row: Clip) -> schemas.ClipOut:
     return schemas.ClipOut.model_validate(row, from_attributes=True)
 
 
+def _drawn_gold(experiment_id: int, key: str, fraction: float) -> bool:
+    """Whether the service makes this pair gold: a fixed draw per (experiment, key), so the
+    same pair created twice is gold or not both times."""
+    if fraction <= 0:
+        return False
+    digest = hashlib.sha256(f"{experiment_id}:{key}".encode()).digest()
+    return int.from_bytes(digest[:8], "big") / 2**64 < fraction
+
+
 def _pair_out(row) -> schemas.PairOut:
     return schemas.PairOut(
         id=row.id,
@@ -225,6 +235,10 @@ async def create_pairs(experiment_id: int, body: schemas.PairBatch, request: Req
                 )
         new = [p for p in body.pairs if p.key not in existing]
         if new:
+            gold = {
+                p.key: p.gold or _drawn_gold(experiment_id, p.key, exp.gold_fraction) for p in new
+            }
+            needed = {k: exp.redundancy + int(g) for k, g in gold.items()}
             conn.execute(
                 insert(Pair),
                 [
@@ -236,9 +250,9 @@ async def create_pairs(experiment_id: int, body: schemas.PairBatch, request: Req
                         score=p.score,
                         uncertainty=p.uncertainty,
                         round=p.round,
-                        gold=p.gold,
+                        gold=gold[p.key],
                         status="pending",
-                        labels_needed=exp.redundancy,
+                        labels_needed=needed[p.key],
                         labels_count=0,
                         created_at=now,
                     )
@@ -257,7 +271,7 @@ async def create_pairs(experiment_id: int, body: schemas.PairBatch, request: Req
                 [
                     dict(pair_id=ids[p.key], slot=s, lease_expires=0.0, swapped=False)
                     for p in new
-                    for s in range(exp.redundancy)
+                    for s in range(needed[p.key])
                 ],
             )
         rows = {

@@ -44,6 +44,8 @@ async def next_pair(body: schemas.NextRequest, request: Request, who: Labeller):
             experiment_id=body.experiment_id,
             lease_seconds=cfg.lease_seconds,
             max_leases=cfg.max_leases_per_annotator,
+            teacher=who.role == "teacher",
+            gold_only=body.gold_only and who.role == "teacher",
         )
         pair = pair_view(conn, request, held) if held is not None else None
     return schemas.NextOut(state=state, message=_MESSAGES[state], pair=pair)
@@ -76,6 +78,7 @@ async def post_label(
                     submission,
                     undo_window=undo_window,
                     lease_seconds=cfg.lease_seconds,
+                    teacher=who.role == "teacher",
                 )
             break
         except (queue.ConflictError, queue.NotFoundError) as exc:

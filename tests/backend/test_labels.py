@@ -252,3 +252,41 @@ def test_an_agent_sees_only_its_own_experiments(api):
         json=dict(name=exp["name"], task="door-close-v3", method="ubp2", budget=100),
     )
     assert r.status_code == 409
+
+
+def test_gold_pairs_keep_a_slot_for_the_teacher_and_score_people(api):
+    r = api.post(
+        "/api/agent/experiments",
+        "agent",
+        json=dict(name="gold", task="t", method="m", budget=10, gold_fraction=1.0),
+    )
+    exp = r.json()
+    assert exp["gold_fraction"] == 1.0
+    from tests.service_helpers import make_mp4, upload_clip
+
+    client = api.agent_client()
+    a = upload_clip(client, exp["id"], make_mp4(hue=1), true_return=1.0)
+    b = upload_clip(client, exp["id"], make_mp4(hue=2), true_return=2.0)
+    pairs = api.post(
+        f"/api/agent/experiments/{exp['id']}/pairs",
+        "agent",
+        json={"pairs": [dict(key="g", clip_a=a["id"], clip_b=b["id"], score=1.0)]},
+    ).json()["pairs"]
+    assert pairs[0]["gold"] is True and pairs[0]["labels_needed"] == 2
+    api.add_account("bob", "annotator")
+    human = _next(api, "annotator")["pair"]
+    assert _next(api, "bob")["state"] == "waiting"  # the other slot is the teacher's
+    teacher = api.post("/api/annotator/next", "teacher", json={"gold_only": True}).json()
+    assert teacher["state"] == "pair" and teacher["pair"]["pair_id"] == human["pair_id"]
+    # the person says a, the teacher says b
+    a_side = "left" if human["left"]["clip_id"] == a["id"] else "right"
+    assert _answer(api, "annotator", human, a_side).status_code == 201
+    t_pair = teacher["pair"]
+    b_side = "left" if t_pair["left"]["clip_id"] == b["id"] else "right"
+    assert _answer(api, "teacher", t_pair, b_side).status_code == 201
+    stats = api.get(f"/api/researcher/experiments/{exp['id']}/stats", "researcher").json()
+    assert (stats["teacher_agreement"], stats["teacher_agreement_pairs"]) == (0.0, 1)
+    # the teacher with gold_only gets nothing from ordinary pairs
+    seed_experiment(api.agent_client(), name="plain", pairs=1)
+    none = api.post("/api/annotator/next", "teacher", json={"gold_only": True}).json()
+    assert none["state"] in ("waiting", "budget_reached")
