@@ -45,10 +45,10 @@ def test_missing_codec_exits_2(monkeypatch, capsys, tmp_path):
     assert len(err) == 1 and "libnot-a-codec" in err[0] and "vp9" in err[0]
 
 
-def test_demo_renders_two_playable_mp4_clips(tmp_path):
+def test_render_pair_renders_two_playable_mp4_clips(tmp_path):
     from agent.render import decode_clip
 
-    done = _ubp2("demo", "--out", str(tmp_path / "clips"), cwd=tmp_path)
+    done = _ubp2("render-pair", "--out", str(tmp_path / "clips"), cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     clips = sorted((tmp_path / "clips").glob("*.mp4"))
     assert [c.name for c in clips] == [
