@@ -10,6 +10,10 @@ import argparse
 
 from pydantic import ValidationError
 
+# No per-request access log (errors are still logged), no proxy-header rewriting: the service
+# listens on loopback by default; put a reverse proxy in front for anything else.
+UVICORN_OPTIONS = dict(log_level="warning", access_log=False, proxy_headers=False)
+
 
 class ServiceCommandError(Exception):
     """A bad setting or state: printed as one line, exit status 2."""
@@ -65,12 +69,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
             host=settings.host,
             port=settings.port,
             workers=args.workers,
-            log_level="warning",
+            **UVICORN_OPTIONS,
         )
         return 0
     from backend.app import create_app
 
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="warning")
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, **UVICORN_OPTIONS)
     return 0
 
 
