@@ -122,7 +122,8 @@ class Service:
         self.proc.wait(timeout=20)
 
 
-def upload_clip(client: httpx.Client, experiment_id: int, data: bytes, **meta) -> dict:
+def clip_meta(data: bytes, **meta) -> dict:
+    """The `meta` form field of a clip upload for the clips `make_mp4` makes by default."""
     fields = dict(
         sha256=hashlib.sha256(data).hexdigest(),
         duration_s=2.0,
@@ -138,9 +139,13 @@ def upload_clip(client: httpx.Client, experiment_id: int, data: bytes, **meta) -
         camera="corner",
     )
     fields.update(meta)
+    return fields
+
+
+def upload_clip(client: httpx.Client, experiment_id: int, data: bytes, **meta) -> dict:
     r = client.post(
         f"/api/agent/experiments/{experiment_id}/clips",
-        data={"meta": json.dumps(fields)},
+        data={"meta": json.dumps(clip_meta(data, **meta))},
         files={"file": ("clip.mp4", data, "video/mp4")},
     )
     r.raise_for_status()

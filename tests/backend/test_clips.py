@@ -9,7 +9,7 @@ import time
 import pytest
 
 from backend.security import sign_clip
-from tests.service_helpers import make_mp4, seed_experiment, upload_clip
+from tests.service_helpers import clip_meta, make_mp4, seed_experiment, upload_clip
 
 pytestmark = pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 
@@ -24,23 +24,10 @@ def _experiment(api):
 
 
 def _upload(api, exp, data, **meta):
-    fields = dict(
-        sha256=hashlib.sha256(data).hexdigest(),
-        duration_s=2,
-        frame_count=40,
-        fps=20,
-        width=64,
-        height=64,
-        codec="h264",
-        task="door-close-v3",
-        env_step_start=0,
-        env_step_end=80,
-    )
-    fields.update(meta)
     return api.post(
         f"/api/agent/experiments/{exp}/clips",
         "agent",
-        data={"meta": json.dumps(fields)},
+        data={"meta": json.dumps(clip_meta(data, **meta))},
         files={"file": ("c.mp4", data, "video/mp4")},
     )
 
