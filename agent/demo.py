@@ -132,7 +132,7 @@ def run_demo(args) -> int:
     finally:
         for _, proc in reversed(procs):
             if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
+                proc.send_signal(signal.SIGTERM)
         for _, proc in reversed(procs):
             try:
                 proc.wait(timeout=30)
