@@ -359,14 +359,7 @@ class HttpFeedback:
             feed = self.client.call(
                 "GET", f"{self._base}/labels", params={"after": self._fetch_cursor, "wait": 5}
             )
-            with self._lock:
-                for label in feed["labels"]:
-                    query_id = query_id_of(label["pair_key"])
-                    if query_id is not None:
-                        answer = Answer(query_id, _CHOICE_OF_PREFERENCE[label["preference"]])
-                        self._inbox.append((label["id"], answer, label))
-                self._inbox_cursor = feed["cursor"]
-            self._fetch_cursor = feed["cursor"]
+            self._take(feed)
             if not feed["labels"] and feed["waiting_final"] == 0:
                 break
         answers = self.poll()
@@ -446,17 +439,21 @@ class HttpFeedback:
                 log.warning("label feed: %s", exc)
                 self._stop.wait(2.0)
                 continue
-            batch = []
-            for label in feed["labels"]:
-                query_id = query_id_of(label["pair_key"])
-                if query_id is None:
-                    continue  # a pair the agent did not create (e.g. gold pairs)
-                answer = Answer(query_id, _CHOICE_OF_PREFERENCE[label["preference"]])
-                batch.append((label["id"], answer, label))
-            with self._lock:
-                self._inbox.extend(batch)
-                self._inbox_cursor = feed["cursor"]
-            self._fetch_cursor = feed["cursor"]
+            self._take(feed)
+
+    def _take(self, feed: dict) -> None:
+        """Queue a feed page's answers for the trainer and advance the cursor past it."""
+        batch = []
+        for label in feed["labels"]:
+            query_id = query_id_of(label["pair_key"])
+            if query_id is None:
+                continue  # a pair the agent did not create
+            answer = Answer(query_id, _CHOICE_OF_PREFERENCE[label["preference"]])
+            batch.append((label["id"], answer, label))
+        with self._lock:
+            self._inbox.extend(batch)
+            self._inbox_cursor = feed["cursor"]
+        self._fetch_cursor = feed["cursor"]
 
     def _post_metrics(self) -> None:
         while (record := self._metrics.get()) is not None:
