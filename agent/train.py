@@ -21,7 +21,6 @@ import numpy as np
 import torch
 
 from agent.core.agent import UBP2Agent
-from agent.core.bonus import Betas
 from agent.core.budget import PreferenceBudget
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig
@@ -76,7 +75,15 @@ class LoopState:
 
 
 ProgressCallback = Callable[[dict], None]
-NO_BONUS = Betas(0.0, 0.0, 0.0)
+
+
+def build_agent(obs_dim: int, action_dim: int, config: AgentConfig):
+    """The learner a method names: UBP2 and its variants, or a model-free baseline."""
+    from agent.baselines import BASELINE_METHODS, build_baseline
+
+    if config.method in BASELINE_METHODS:
+        return build_baseline(obs_dim, action_dim, config)
+    return UBP2Agent(obs_dim, action_dim, config)
 
 
 class Trainer:
@@ -101,7 +108,7 @@ class Trainer:
         spec = self.env.spec
         capacity = r.env_steps // r.action_repeat + spec.max_agent_steps + 1
         self.buffer = ReplayBuffer(capacity, spec.obs_dim, spec.action_dim, spec.snapshot_dim)
-        self.agent = UBP2Agent(spec.obs_dim, spec.action_dim, config)
+        self.agent = build_agent(spec.obs_dim, spec.action_dim, config)
         self.budget = PreferenceBudget(config.query.budget)
         self.outstanding: dict[int, QueryPair] = {}
         self.state = LoopState(
@@ -201,9 +208,10 @@ class Trainer:
             "plan_ms": f"{np.mean(plan_ms):.1f}" if plan_ms else "",
             "update_ms": f"{np.mean(update_ms):.1f}" if update_ms else "",
         }
-        if losses:
-            for key in ("consistency_loss", "value_loss", "reward_loss", "pi_entropy"):
-                row[key] = f"{np.mean([m[key] for m in losses]):.4g}"
+        for key in METRIC_FIELDS:
+            values = [m[key] for m in losses if key in m]
+            if values:
+                row[key] = f"{np.mean(values):.4g}"
         return row
 
     def _ask_and_learn(self, select: bool = True) -> bool:
@@ -287,11 +295,8 @@ class Trainer:
             self.agent.start_episode()
             success, total = False, 0.0
             while True:
-                if s.planning and s.env_step > r.seed_env_steps:
-                    # Evaluation exploits: no optimism bonus, no action noise.
-                    action = self.agent.planner.plan(obs, NO_BONUS, explore=False)[0]
-                else:
-                    action = self.agent.policy_action(obs, explore=False)
+                # Evaluation exploits: no optimism bonus, no action noise.
+                action = self.agent.eval_action(obs, s.planning and s.env_step > r.seed_env_steps)
                 result = env.step(action)
                 success = success or result.oracle.success
                 total += result.oracle.true_reward

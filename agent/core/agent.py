@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from agent.core.bonus import Betas, BonusTuner
+from agent.core.bonus import NO_BONUS, Betas, BonusTuner
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig
 from agent.core.planner import OptimisticMPPI
@@ -92,6 +92,14 @@ class UBP2Agent:
         if explore:
             self.tuner.observe(stats)
         return action
+
+    def eval_action(self, obs: np.ndarray, planning: bool) -> np.ndarray:
+        """What evaluation episodes do: plan with every β = 0 and no noise while the agent
+        plans, act with π (no noise) once it has switched."""
+        if not planning:
+            return self.policy_action(obs, explore=False)
+        self._sync_plan_model()
+        return self.planner.plan(obs, NO_BONUS, explore=False)[0]
 
     @torch.no_grad()
     def policy_action(self, obs: np.ndarray, explore: bool = True) -> np.ndarray:

@@ -28,6 +28,9 @@ class Betas:
     v: float
 
 
+NO_BONUS = Betas(0.0, 0.0, 0.0)
+
+
 @dataclass(frozen=True)
 class PlanStatistics:
     """What one planning step reports to the tuner (means over the final candidates)."""

@@ -71,11 +71,12 @@ class BonusConfig:
     """Fixed β_d (dynamics-ensemble disagreement), used when mode='fixed'."""
     beta_v: float = 0.0
     """Fixed β_v (value-ensemble disagreement), used when mode='fixed'."""
-    strength_r: float = 1.0
-    """ρ_r: in 'auto' mode, reward bonus at peak uncertainty as a fraction of the return spread."""
-    strength_d: float = 1.0
+    strength_r: float = 1 / 3
+    """ρ_r: in 'auto' mode, reward bonus at peak uncertainty as a fraction of the return spread
+    (the three ρ sum to 1 by default: all optimism together is about as strong as the reward)."""
+    strength_d: float = 1 / 3
     """ρ_d: the same for the dynamics bonus."""
-    strength_v: float = 1.0
+    strength_v: float = 1 / 3
     """ρ_v: the same for the value bonus."""
     use_reward_bonus: bool = True
     use_dynamics_bonus: bool = True
@@ -84,8 +85,10 @@ class BonusConfig:
     """Upper bound on every β."""
     ema: float = 0.05
     """Rate of the running averages the tuner keeps."""
-    peak_decay: float = 0.999
-    """Per-planning-step decay of the running peak uncertainty."""
+    peak_decay: float = 0.9999
+    """Per-planning-step decay of the running peak uncertainty (half-life about 7,000 planning
+    steps, so a bonus fades as the model's uncertainty falls instead of being renormalised to
+    whatever the recent peak was)."""
 
 
 @dataclass(frozen=True)
