@@ -179,7 +179,8 @@ class Trainer:
             if s.env_step >= r.seed_env_steps:
                 updates = r.updates_per_agent_step
                 if not s.pretrained:
-                    updates = s.agent_step  # one pass of updates over the random data
+                    if r.seed_pretraining:
+                        updates = s.agent_step  # one pass of updates over the random data
                     s.pretrained = True
                 for _ in range(updates):
                     t0 = time.perf_counter()

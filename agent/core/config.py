@@ -158,6 +158,59 @@ class RunConfig:
     teacher: str = "oracle"
     threads: int = 2
     """torch intra-op threads."""
+    seed_pretraining: bool = True
+    """At the first update, run one update per agent step collected so far (TD-MPC2's
+    pre-training on the seed data). The model-free baselines do not (B-Pref)."""
+
+
+@dataclass(frozen=True)
+class BaselineConfig:
+    """The model-free baselines PEBBLE, RUNE and MRN (docs/baselines.md has each value's source).
+
+    Defaults are the Meta-World settings of the reference code (B-Pref/PEBBLE, RUNE and MRN
+    training scripts); step counts are environment steps (the baselines use action repeat 1).
+    """
+
+    hidden_dim: int = 256
+    """Width of the SAC actor and critic MLPs."""
+    layers: int = 3
+    """Hidden layers of the actor and of each critic."""
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 1e-4
+    """Learning rate of the entropy temperature α."""
+    init_temperature: float = 0.1
+    """α at the start; it is learned toward the target entropy −|A|."""
+    discount: float = 0.99
+    tau: float = 0.005
+    """Polyak rate of the target critic."""
+    target_every: int = 2
+    """Updates between target-critic updates."""
+    batch_size: int = 512
+    """Transitions per SAC update."""
+    log_std_min: float = -5.0
+    log_std_max: float = 2.0
+    reward_members: int = 3
+    """Members of the reward ensemble r̂_k(s, a)."""
+    reward_hidden_dim: int = 256
+    reward_layers: int = 3
+    reward_lr: float = 3e-4
+    reward_batch: int = 128
+    """Labelled pairs per reward-training step."""
+    reward_epochs: int = 10
+    """Passes over the labels after each round (stops early above 97% training accuracy)."""
+    knn_k: int = 5
+    """k of the k-NN state-entropy reward of unsupervised pre-training."""
+    reset_updates: int = 100
+    """SAC updates right after the critic is reset at the end of pre-training."""
+    rune_beta0: float = 0.05
+    """RUNE: β_0 of the exploration bonus β_t · std_k r̂_k(s, a)."""
+    rune_decay: float = 1e-5
+    """RUNE: ρ in β_t = β_0 (1 − ρ)^t, t in environment steps."""
+    meta_every_env_steps: int = 10_000
+    """MRN: environment steps between bi-level (meta) reward updates."""
+    meta_outer_weight: float = 0.1
+    """MRN: weight of the outer (preference) loss of the meta update."""
 
 
 @dataclass(frozen=True)
@@ -169,6 +222,7 @@ class AgentConfig:
     bonus: BonusConfig = field(default_factory=BonusConfig)
     query: QueryConfig = field(default_factory=QueryConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
+    baseline: BaselineConfig = field(default_factory=BaselineConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -183,6 +237,7 @@ class AgentConfig:
             bonus=BonusConfig(**data["bonus"]),
             query=QueryConfig(**data["query"]),
             optim=OptimConfig(**data["optim"]),
+            baseline=BaselineConfig(**data.get("baseline", {})),  # absent before the baselines
         )
 
     def validate(self) -> AgentConfig:
@@ -199,6 +254,13 @@ def _fixed_zero(bonus: BonusConfig) -> BonusConfig:
     return replace(bonus, mode="fixed", beta_r=0.0, beta_d=0.0, beta_v=0.0)
 
 
+BASELINE_PRESETS: dict[str, str] = {
+    "pebble": "PEBBLE: SAC on the learned reward after k-NN state-entropy pre-training",
+    "rune": "RUNE: PEBBLE plus the decaying reward-ensemble-std exploration bonus",
+    "mrn": "MRN (Meta-Reward-Net): PEBBLE with the bi-level reward update through the critic",
+}
+"""Model-free baselines (agent/baselines), driven by the same trainer."""
+
 METHOD_PRESETS: dict[str, str] = {
     "ubp2": "UBP2: optimistic planning with auto-tuned bonuses and optimistic queries",
     "mbp": "MBP: the same agent with every β = 0 and disagreement queries",
@@ -211,6 +273,7 @@ METHOD_PRESETS: dict[str, str] = {
     "fixed-beta": "UBP2 with fixed β_r = β_d = β_v = 1",
     "horizon-1": "UBP2 with planning horizon 1",
     "horizon-5": "UBP2 with planning horizon 5",
+    **BASELINE_PRESETS,
 }
 
 
@@ -233,13 +296,44 @@ def apply_method(config: AgentConfig, method: str) -> AgentConfig:
         bonus = replace(bonus, mode="fixed", beta_r=1.0, beta_d=1.0, beta_v=1.0)
     elif method.startswith("horizon-"):
         planner = replace(planner, horizon=int(method.removeprefix("horizon-")))
+    elif method in BASELINE_PRESETS:
+        config = _baseline_schedule(config)
+        query = replace(config.query, method="disagreement")
     return replace(config, method=method, bonus=bonus, query=query, planner=planner).validate()
+
+
+def _baseline_schedule(config: AgentConfig) -> AgentConfig:
+    """B-Pref's schedule for the model-free baselines: action repeat 1, segments of 50 steps,
+    1,000 random steps, k-NN pre-training until the first query round at 10,000 (the toy task:
+    100 random steps, first round at 500 as before), no seed pre-training pass.
+
+    Only settings still at the task's default change, so a value given on the command line
+    (which sets them before the method) is kept.
+    """
+    base = task_defaults(config.run.task)
+    if config.run.task == "toy-reach":
+        run_values, query_values = {"seed_env_steps": 100}, {}
+    else:
+        run_values = {"action_repeat": 1, "seed_env_steps": 1000}
+        query_values = {"segment_length": 50, "first_round_env_step": 10_000}
+
+    def unchanged(section: Any, default: Any, values: dict[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in values.items() if getattr(section, k) == getattr(default, k)}
+
+    run = replace(
+        config.run,
+        seed_pretraining=False,
+        **unchanged(config.run, base.run, run_values),
+    )
+    query = replace(config.query, **unchanged(config.query, base.query, query_values))
+    return replace(config, run=run, query=query)
 
 
 SIZE_PRESETS: dict[str, str] = {
     "cpu": "default: latent 64, MLP 192, 256 samples, 4 iterations, bf16, compiled scoring",
     "tdmpc2": "TD-MPC2's full size: latent 512, MLP 512, 512 samples, 6 iterations, batch 256",
-    "tiny": "for tests and the toy task: latent 32, MLP 64, 64 samples, 3 iterations",
+    "tiny": "for tests and the toy task: latent 32, MLP 64, 64 samples, 3 iterations "
+    "(baselines: MLPs 2 x 64, batch 64)",
 }
 
 
@@ -253,6 +347,7 @@ def apply_size(config: AgentConfig, size: str) -> AgentConfig:
         model = replace(config.model, latent_dim=512, hidden_dim=512)
         planner = replace(config.planner, samples=512, iterations=6, elites=64)
         optim = replace(config.optim, batch_size=256)
+        baseline = config.baseline
     else:
         model = replace(config.model, latent_dim=32, hidden_dim=64, bf16=False)
         planner = replace(
@@ -264,7 +359,16 @@ def apply_size(config: AgentConfig, size: str) -> AgentConfig:
             compile=False,
         )
         optim = replace(config.optim, batch_size=64)
-    return replace(config, model=model, planner=planner, optim=optim)
+        baseline = replace(
+            config.baseline,
+            hidden_dim=64,
+            layers=2,
+            batch_size=64,
+            reward_hidden_dim=64,
+            reward_layers=2,
+            reward_batch=32,
+        )
+    return replace(config, model=model, planner=planner, optim=optim, baseline=baseline)
 
 
 def task_defaults(task: str) -> AgentConfig:
