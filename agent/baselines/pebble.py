@@ -16,6 +16,7 @@ Knows nothing about HTTP, files or the command line.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -35,14 +36,22 @@ RELABEL_CHUNK = 4096
 """Transitions per forward pass when relabelling the buffer."""
 
 
-class Batch:
-    """Transitions drawn uniformly from the buffer: indices (B,), obs, action, next obs."""
+class Batch(NamedTuple):
+    """Transitions of the buffer at indices `idx` (B,): obs (B, D), action (B, A), next obs."""
 
-    def __init__(self, buffer: ReplayBuffer, idx: np.ndarray) -> None:
-        self.idx = idx
-        self.obs = torch.as_tensor(buffer.obs[idx])
-        self.action = torch.as_tensor(buffer.actions[idx])
-        self.next_obs = torch.as_tensor(buffer.next_obs[idx])
+    idx: np.ndarray
+    obs: torch.Tensor
+    action: torch.Tensor
+    next_obs: torch.Tensor
+
+    @staticmethod
+    def of(buffer: ReplayBuffer, idx: np.ndarray) -> Batch:
+        return Batch(
+            idx,
+            torch.as_tensor(buffer.obs[idx]),
+            torch.as_tensor(buffer.actions[idx]),
+            torch.as_tensor(buffer.next_obs[idx]),
+        )
 
 
 class PEBBLEAgent:
@@ -124,7 +133,8 @@ class PEBBLEAgent:
 
     # --- learning -----------------------------------------------------------------------
     def _sample(self, buffer: ReplayBuffer) -> Batch:
-        return Batch(buffer, self.rng.integers(buffer.size, size=self.config.baseline.batch_size))
+        idx = self.rng.integers(buffer.size, size=self.config.baseline.batch_size)
+        return Batch.of(buffer, idx)
 
     def _sac_update(self, batch: Batch, reward: torch.Tensor) -> dict[str, float]:
         update_target = self.updates % self.config.baseline.target_every == 0

@@ -63,7 +63,9 @@ class RewardEnsemble(nn.Module):
         return torch.cat(out, dim=1)
 
     @torch.no_grad()
-    def mean_and_std(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def mean_and_std(
+        self, obs: torch.Tensor, action: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Ensemble mean and std (over members, ddof 0 as RUNE's NumPy code) of r̂: (B,) each."""
         rewards = self(obs, action)
         mean = rewards.mean(dim=0)

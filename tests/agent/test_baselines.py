@@ -184,7 +184,7 @@ def test_rune_bonus_is_the_reward_ensemble_std():
         agent.env_step = 20_000
         agent.relabel(buffer)
     idx = np.arange(0, buffer.size, 7)
-    batch = Batch(buffer, idx)
+    batch = Batch.of(buffer, idx)
     with torch.no_grad():
         members = rune.reward_model(batch.obs, batch.action)  # (K, B)
     std = members.std(dim=0, unbiased=False)
@@ -202,7 +202,7 @@ def test_mrn_meta_gradient_reaches_the_reward_model_and_lowers_the_outer_loss():
     sac = SAC(6, 2, TINY)
     reward_model = RewardEnsemble(3, 6, 2, 32, 2)
     buffer = _random_buffer(200)
-    batch = Batch(buffer, np.arange(64))
+    batch = Batch.of(buffer, np.arange(64))
     next_value = sac.soft_value(batch.next_obs)
     pairs = np.arange(100, 132)
     first = (torch.as_tensor(buffer.obs[pairs]), torch.as_tensor(buffer.actions[pairs]))
