@@ -13,12 +13,12 @@ setup-test:
 demo: setup
 	$(VENV)/bin/ubp2 demo
 
-# UBP2_REQUIRE_POSTGRES / UBP2_REQUIRE_CHROMIUM: fail, not skip, when the server or the browser
-# is missing, so CI proves the PostgreSQL URL and the pages rather than passing without them.
+# UBP2_REQUIRE_POSTGRES / _CHROMIUM / _RAY: fail, not skip, when the server, the browser or Ray
+# is missing, so CI proves the PostgreSQL URL, the pages and the Ray executor.
 test: setup-test
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
-	UBP2_REQUIRE_POSTGRES=1 UBP2_REQUIRE_CHROMIUM=1 $(VENV)/bin/python -m pytest $(PYTEST_ARGS)
+	UBP2_REQUIRE_POSTGRES=1 UBP2_REQUIRE_CHROMIUM=1 UBP2_REQUIRE_RAY=1 $(VENV)/bin/python -m pytest $(PYTEST_ARGS)
 
 test-slow: setup-test
 	$(VENV)/bin/python -m pytest -m slow $(PYTEST_ARGS)

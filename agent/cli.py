@@ -220,6 +220,122 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_bench_commands(sub) -> None:
+    from agent.bench.grid import TASK_SETTINGS
+
+    bench = sub.add_parser("bench", help="learning benchmark: run a grid, report IQM curves")
+    kinds = bench.add_subparsers(dest="bench", required=True, parser_class=_Parser)
+    learning = kinds.add_parser(
+        "learning", help="train every (task, method, seed) not yet finished; resumable"
+    )
+    learning.add_argument("--tasks", nargs="+", default=["door-close-v3"])
+    learning.add_argument("--methods", nargs="+", default=["ubp2", "mbp"])
+    learning.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    learning.add_argument("--env-steps", type=int, default=100_000)
+    learning.add_argument("--teacher", default="oracle", help="scripted teacher of every run")
+    learning.add_argument(
+        "--budget",
+        type=int,
+        help="queries per run (default: RUNE's per-task budget, "
+        + ", ".join(f"{t} {v['budget']}" for t, v in TASK_SETTINGS.items())
+        + ")",
+    )
+    learning.add_argument("--queries-per-round", type=int, help="default: per task")
+    learning.add_argument("--round-every-env-steps", type=int, help="default: per task")
+    learning.add_argument(
+        "--train-options", default="", help="more `ubp2 train` options, e.g. '--size tiny'"
+    )
+    learning.add_argument("--results", type=Path, default=Path("benchmarks/results/learning"))
+    learning.add_argument("--executor", choices=("local", "ray"), default="local")
+    learning.add_argument(
+        "--parallel", type=int, help="local: runs at a time (default: cores // threads)"
+    )
+    learning.add_argument("--threads", type=int, default=1, help="torch threads per run")
+    learning.add_argument("--ray-address", help="ray: cluster address (default: local Ray)")
+    learning.add_argument(
+        "--worker-results", help="ray: results folder on the workers (default: --results)"
+    )
+    learning.add_argument("--dry-run", action="store_true", help="list what would run")
+    learning.set_defaults(run=_cmd_bench_learning)
+    report = kinds.add_parser("report", help="IQM success curves, tables and plots")
+    report.add_argument("--results", type=Path, default=Path("benchmarks/results/learning"))
+    report.add_argument("--plot", type=Path, default=Path("docs/img/learning.png"))
+    report.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
+    report.add_argument(
+        "--write-docs",
+        type=Path,
+        nargs="?",
+        const=Path("docs/benchmarks.md"),
+        help="replace the learning section of this file (default docs/benchmarks.md)",
+    )
+    report.set_defaults(run=_cmd_bench_report)
+
+
+def _cmd_bench_learning(args: argparse.Namespace) -> int:
+    import os
+
+    from agent.bench.grid import Grid, run_local, run_ray
+    from agent.core.config import METHOD_PRESETS
+    from agent.envs.tasks import canonical_task
+    from agent.errors import unknown_choice
+    from agent.teachers import TEACHERS
+
+    for method in args.methods:
+        if method not in METHOD_PRESETS:
+            raise unknown_choice("method", method, METHOD_PRESETS)
+    if args.teacher not in TEACHERS:
+        raise unknown_choice("teacher", args.teacher, TEACHERS)
+    grid = Grid(
+        tasks=[canonical_task(t) for t in args.tasks],
+        methods=args.methods,
+        seeds=args.seeds,
+        env_steps=args.env_steps,
+        teacher=args.teacher,
+        budget=args.budget,
+        queries_per_round=args.queries_per_round,
+        round_every_env_steps=args.round_every_env_steps,
+        train_options=args.train_options,
+    )
+    pending = grid.pending(args.results)
+    print(
+        f"{len(grid.jobs) - len(pending)} of {len(grid.jobs)} runs finished; {len(pending)} to go"
+    )
+    if args.dry_run or not pending:
+        for job in pending:
+            print(f"  {job.task} {job.label} seed {job.seed}")
+        return 0
+
+    def show(event: str, job) -> None:
+        print(f"{event}: {job.task} {job.label} seed {job.seed}", flush=True)
+
+    if args.executor == "ray":
+        status = run_ray(pending, args.results, args.threads, args.ray_address, args.worker_results)
+    else:
+        parallel = args.parallel or max(1, (os.cpu_count() or 1) // args.threads)
+        status = run_local(pending, args.results, parallel, args.threads)
+    failed = [job for job, code in status.items() if code != 0]
+    for job in failed:
+        print(f"failed: {job.task} {job.label} seed {job.seed} (see its train.log)")
+    return 1 if failed else 0
+
+
+def _cmd_bench_report(args: argparse.Namespace) -> int:
+    from agent.bench.report import build, write_docs_section
+
+    try:
+        text = build(args.results, args.plot, args.reps)
+    except FileNotFoundError as exc:
+        raise ConfigError(str(exc)) from exc
+    print(text)
+    if args.write_docs:
+        command = (
+            "Commands: `ubp2 bench learning --tasks ... --methods ... --seeds ...` (resumable), "
+            "then `ubp2 bench report --write-docs`."
+        )
+        write_docs_section(args.write_docs, command, text)
+    return 0
+
+
 def _token(args: argparse.Namespace) -> str:
     import os
 
@@ -380,6 +496,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--gold-only", action="store_true", help="answer only gold pairs (to score people)"
     )
     teacher.set_defaults(run=_cmd_teacher)
+
+    _add_bench_commands(sub)
 
     demo = sub.add_parser(
         "demo", help="the main job: service + UBP2 agent on door-close-v3, ready for labelling"

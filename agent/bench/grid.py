@@ -1,0 +1,243 @@
+"""The learning-benchmark grid: which runs exist, which are still to do, and who runs them.
+
+A run is one `ubp2 train` of (task, method, seed, teacher) into
+`RESULTS/TASK/LABEL/seedS/`, where LABEL is the method, or `METHOD@TEACHER` for a teacher other
+than the oracle. A run is finished when its `summary.json` reports at least the environment
+steps asked for; anything else is started with `--resume`, so an interrupted grid continues
+from each run's last checkpoint and never redoes a finished run.
+
+Executors: `local` runs up to `parallel` processes on this machine; `ray` submits each run as
+a Ray task (`num_cpus` = torch threads) to the cluster `ray.init(address)` connects to, and
+writes the files each task sends back into the same folders.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shlex
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+# RUNE's smaller per-task budgets and queries per session (../shared/FACTS.md); the round
+# interval spreads the budget over about the first half of a 100k-step run.
+TASK_SETTINGS: dict[str, dict[str, int]] = {
+    "door-close-v3": {"budget": 500, "queries_per_round": 50, "round_every_env_steps": 5000},
+    "window-close-v3": {"budget": 500, "queries_per_round": 10, "round_every_env_steps": 1000},
+    "door-open-v3": {"budget": 2000, "queries_per_round": 50, "round_every_env_steps": 1000},
+    "door-unlock-v3": {"budget": 2500, "queries_per_round": 50, "round_every_env_steps": 1000},
+    "drawer-open-v3": {"budget": 5000, "queries_per_round": 100, "round_every_env_steps": 1000},
+    "sweep-into-v3": {"budget": 5000, "queries_per_round": 100, "round_every_env_steps": 1000},
+}
+DEFAULT_SETTINGS = {"budget": 500, "queries_per_round": 50, "round_every_env_steps": 5000}
+OUTPUTS = ("metrics.csv", "config.json", "summary.json")
+
+
+@dataclass(frozen=True)
+class Job:
+    task: str
+    method: str
+    seed: int
+    env_steps: int
+    teacher: str = "oracle"
+    budget: int | None = None
+    """None: the task's setting in TASK_SETTINGS."""
+    queries_per_round: int | None = None
+    round_every_env_steps: int | None = None
+    train_options: tuple[str, ...] = ()
+    """Further `ubp2 train` options, e.g. ("--size", "tiny")."""
+
+    @property
+    def label(self) -> str:
+        return self.method if self.teacher == "oracle" else f"{self.method}@{self.teacher}"
+
+    def folder(self, results: Path) -> Path:
+        return results / self.task / self.label / f"seed{self.seed}"
+
+    def settings(self) -> dict[str, int]:
+        base = TASK_SETTINGS.get(self.task, DEFAULT_SETTINGS)
+        given = {
+            "budget": self.budget,
+            "queries_per_round": self.queries_per_round,
+            "round_every_env_steps": self.round_every_env_steps,
+        }
+        return {k: v if v is not None else base[k] for k, v in given.items()}
+
+    def train_args(self, out: Path, threads: int) -> list[str]:
+        s = self.settings()
+        return [
+            "train",
+            "--task", self.task,
+            "--method", self.method,
+            "--seed", str(self.seed),
+            "--teacher", self.teacher,
+            "--env-steps", str(self.env_steps),
+            "--budget", str(s["budget"]),
+            "--queries-per-round", str(s["queries_per_round"]),
+            "--round-every-env-steps", str(s["round_every_env_steps"]),
+            "--threads", str(threads),
+            "--out", str(out),
+            "--resume",
+            "--no-progress",
+            *self.train_options,
+        ]  # fmt: skip
+
+    def finished(self, results: Path) -> bool:
+        path = self.folder(results) / "summary.json"
+        if not path.exists():
+            return False
+        return json.loads(path.read_text()).get("env_steps", 0) >= self.env_steps
+
+
+@dataclass
+class Grid:
+    tasks: Sequence[str]
+    methods: Sequence[str]
+    seeds: Sequence[int]
+    env_steps: int
+    teacher: str = "oracle"
+    budget: int | None = None
+    queries_per_round: int | None = None
+    round_every_env_steps: int | None = None
+    train_options: str = ""
+    jobs: list[Job] = field(init=False)
+
+    def __post_init__(self) -> None:
+        extra = tuple(shlex.split(self.train_options))
+        # Seeds outermost, so every method has its first seed early in a long grid.
+        self.jobs = [
+            Job(
+                task,
+                method,
+                seed,
+                self.env_steps,
+                self.teacher,
+                self.budget,
+                self.queries_per_round,
+                self.round_every_env_steps,
+                extra,
+            )
+            for seed in self.seeds
+            for task in self.tasks
+            for method in self.methods
+        ]
+
+    def pending(self, results: Path) -> list[Job]:
+        return [job for job in self.jobs if not job.finished(results)]
+
+
+Reporter = Callable[[str, Job], None]
+"""Told of each run's progress: ("start" | "submitted" | "done" | "failed (CODE)", job)."""
+
+
+def _quiet(event: str, job: Job) -> None:
+    log.info("%s: %s %s seed %d", event, job.task, job.label, job.seed)
+
+
+def train_command(job: Job, out: Path, threads: int) -> list[str]:
+    return [sys.executable, "-m", "agent.cli", *job.train_args(out, threads)]
+
+
+def run_local(
+    jobs: Iterable[Job],
+    results: Path,
+    parallel: int,
+    threads: int,
+    report: Reporter = _quiet,
+) -> dict[Job, int]:
+    """Run `jobs` as up to `parallel` subprocesses; returns each job's exit status."""
+    pending = list(jobs)
+    running: list[tuple[subprocess.Popen, Job, object]] = []
+    status: dict[Job, int] = {}
+    try:
+        while pending or running:
+            while pending and len(running) < parallel:
+                job = pending.pop(0)
+                out = job.folder(results)
+                out.mkdir(parents=True, exist_ok=True)
+                logfile = (out / "train.log").open("a")
+                proc = subprocess.Popen(
+                    train_command(job, out, threads), stdout=logfile, stderr=subprocess.STDOUT
+                )
+                running.append((proc, job, logfile))
+                report("start", job)
+            time.sleep(0.5)
+            for proc, job, logfile in list(running):
+                if proc.poll() is None:
+                    continue
+                logfile.close()
+                running.remove((proc, job, logfile))
+                status[job] = proc.returncode
+                report("done" if proc.returncode == 0 else f"failed ({proc.returncode})", job)
+    finally:  # an interrupted grid stops its runs; each resumes from its checkpoint later
+        for proc, _, logfile in running:
+            proc.terminate()
+            proc.wait()
+            logfile.close()
+    return status
+
+
+def _ray_train(args: list[str], out: str) -> dict[str, bytes | int]:
+    """Body of the Ray task: train into `out` on the worker, send the result files back."""
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    with (folder / "train.log").open("a") as logfile:
+        code = subprocess.call(
+            [sys.executable, "-m", "agent.cli", *args], stdout=logfile, stderr=subprocess.STDOUT
+        )
+    files: dict[str, bytes | int] = {"returncode": code}
+    for name in OUTPUTS:
+        if (folder / name).exists():
+            files[name] = (folder / name).read_bytes()
+    return files
+
+
+def run_ray(
+    jobs: Iterable[Job],
+    results: Path,
+    threads: int,
+    address: str | None = None,
+    worker_results: str | None = None,
+    report: Reporter = _quiet,
+) -> dict[Job, int]:
+    """Run `jobs` as Ray tasks on the cluster at `address` (None: start or join a local one).
+
+    Each task trains into `worker_results/TASK/LABEL/seedS` on its node (default: the same
+    path as here, right for a shared filesystem, where resume also works across nodes) and
+    returns metrics.csv, config.json and summary.json, which are written under `results`.
+    """
+    try:
+        import ray
+    except ImportError as exc:  # pragma: no cover - depends on the optional extra
+        from agent.errors import ConfigError
+
+        raise ConfigError("the ray executor needs Ray: pip install 'ubp2[ray]'") from exc
+    if not ray.is_initialized():
+        ray.init(address=address, log_to_driver=False)
+    remote = ray.remote(num_cpus=threads, max_retries=2)(_ray_train)
+    base = Path(worker_results) if worker_results else results
+    futures = {}
+    for job in jobs:
+        args = job.train_args(job.folder(base), threads)
+        futures[remote.remote(args, str(job.folder(base)))] = job
+        report("submitted", job)
+    status: dict[Job, int] = {}
+    waiting = list(futures)
+    while waiting:
+        ready, waiting = ray.wait(waiting, num_returns=1)
+        job = futures[ready[0]]
+        files = ray.get(ready[0])
+        out = job.folder(results)
+        out.mkdir(parents=True, exist_ok=True)
+        for name in OUTPUTS:
+            if name in files and (out / name).resolve() != (job.folder(base) / name).resolve():
+                (out / name).write_bytes(files[name])
+        status[job] = int(files["returncode"])
+        report("done" if status[job] == 0 else f"failed ({status[job]})", job)
+    return status

@@ -1,0 +1,280 @@
+"""`ubp2 bench report`: aggregate every run under the results folder into tables and plots.
+
+For each task and method: IQM evaluation success over seeds against environment steps with
+95% stratified-bootstrap CIs (`agent.bench.stats`), a table at fixed steps, the mean rank per
+task, reward accuracy, the budget-switch step and wall-clock hours per 10k environment steps.
+Across tasks, the same IQM over every (seed, task) of the methods that ran on all of them.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agent.bench.stats import iqm, mean_ranks, stratified_bootstrap_ci
+
+ORDER = ("ubp2", "mbp", "pebble", "rune", "mrn")
+FIXED_STEPS = (20_000, 50_000, 100_000)
+SECTION = "learning"
+
+
+@dataclass
+class Run:
+    task: str
+    label: str
+    seed: int
+    evals: dict[int, float]
+    """env step -> evaluation success."""
+    accuracy: dict[int, float]
+    env_steps: int
+    wall_s: float
+    switch_env_step: int | None
+    finished: bool
+
+
+@dataclass
+class Curve:
+    steps: list[int]
+    iqm: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    runs: int
+
+
+@dataclass
+class Results:
+    runs: list[Run] = field(default_factory=list)
+
+    def tasks(self) -> list[str]:
+        return sorted({r.task for r in self.runs})
+
+    def labels(self, task: str | None = None) -> list[str]:
+        found = {r.label for r in self.runs if task is None or r.task == task}
+        return sorted(found, key=_method_key)
+
+    def select(self, task: str, label: str) -> list[Run]:
+        return sorted(
+            (r for r in self.runs if r.task == task and r.label == label), key=lambda r: r.seed
+        )
+
+
+def _method_key(label: str) -> tuple[int, str]:
+    base = label.split("@")[0]
+    return (ORDER.index(base) if base in ORDER else len(ORDER), label)
+
+
+def load(results: Path) -> Results:
+    out = Results()
+    for path in sorted(results.glob("*/*/seed*/metrics.csv")):
+        folder = path.parent
+        rows = list(csv.DictReader(path.open()))
+        if not rows:
+            continue
+        evals = {int(r["env_step"]): float(r["eval_success"]) for r in rows if r["eval_success"]}
+        accuracy = {
+            int(r["env_step"]): float(r["reward_accuracy"])
+            for r in rows
+            if r.get("reward_accuracy") not in (None, "", "nan")
+        }
+        summary_path = folder / "summary.json"
+        summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+        out.runs.append(
+            Run(
+                task=folder.parent.parent.name,
+                label=folder.parent.name,
+                seed=int(folder.name.removeprefix("seed")),
+                evals=evals,
+                accuracy=accuracy,
+                env_steps=int(rows[-1]["env_step"]),
+                wall_s=float(rows[-1]["wall_s"] or 0.0),
+                switch_env_step=summary.get("budget_switch_env_step"),
+                finished=bool(summary),
+            )
+        )
+    return out
+
+
+def curve(runs_by_task: list[list[Run]], reps: int = 2000) -> Curve | None:
+    """IQM and CI at every evaluation step that every given run reached.
+
+    `runs_by_task`: one list of runs per task, the same number of runs in each."""
+    if not runs_by_task or not all(runs_by_task):
+        return None
+    every = [set(r.evals) for runs in runs_by_task for r in runs]
+    steps = sorted(set.intersection(*every))
+    if not steps:
+        return None
+    n = min(len(runs) for runs in runs_by_task)
+    scores = np.array(
+        [[[runs[i].evals[s] for s in steps] for runs in runs_by_task] for i in range(n)]
+    )  # (runs, tasks, steps)
+    lower, upper = stratified_bootstrap_ci(scores, reps=reps)
+    return Curve(steps, np.asarray(iqm(scores)), np.asarray(lower), np.asarray(upper), n)
+
+
+def _at(c: Curve | None, step: int) -> str:
+    if c is None or step not in c.steps:
+        return "–"
+    i = c.steps.index(step)
+    return f"{c.iqm[i]:.2f} [{c.lower[i]:.2f}, {c.upper[i]:.2f}]"
+
+
+def _final(c: Curve | None) -> float | None:
+    return None if c is None else float(c.iqm[-1])
+
+
+def build(results: Path, plot: Path | None, reps: int = 2000) -> str:
+    """The report as Markdown; also draws `plot` (PNG) when given."""
+    data = load(results)
+    tasks = data.tasks()
+    if not tasks:
+        raise FileNotFoundError(f"no runs under {results}")
+    per_task: dict[str, dict[str, Curve | None]] = {
+        task: {label: curve([data.select(task, label)], reps) for label in data.labels(task)}
+        for task in tasks
+    }
+    lines = [
+        "Evaluation success (3 episodes, exploiting: no optimism bonus, no action noise) against "
+        "environment steps. IQM over seeds with 95% stratified-bootstrap confidence intervals "
+        f"({reps} replications); with 3 seeds the IQM of one task is the mean.",
+        "",
+        "| task | method | seeds | env steps | success @ 20k | @ 50k | @ 100k "
+        "| reward accuracy (last) | budget spent at | wall h / 10k env steps |",
+        "|---|---|---:|---:|---|---|---|---:|---:|---:|",
+    ]
+    for task in tasks:
+        for label in data.labels(task):
+            runs = data.select(task, label)
+            c = per_task[task][label]
+            acc = [r.accuracy[max(r.accuracy)] for r in runs if r.accuracy]
+            switch = [r.switch_env_step for r in runs if r.switch_env_step]
+            wall = [r.wall_s / r.env_steps * 10_000 / 3600 for r in runs if r.env_steps]
+            cells = [task, label, str(len(runs)), f"{min(r.env_steps for r in runs):,}"]
+            cells += [_at(c, s) for s in FIXED_STEPS]
+            cells.append(f"{np.mean(acc):.3f}" if acc else "–")
+            cells.append(f"{np.mean(switch):,.0f}" if switch else "–")
+            cells.append(f"{np.mean(wall):.2f}" if wall else "–")
+            lines.append("| " + " | ".join(cells) + " |")
+    # Mean rank: each task ranks the methods by IQM at the last step all of them reached.
+    rank_table: dict[str, dict[str, float]] = {}
+    for task in tasks:
+        curves = {k: v for k, v in per_task[task].items() if v is not None}
+        if len(curves) < 2:
+            continue
+        common = sorted(set.intersection(*(set(c.steps) for c in curves.values())))
+        if common:
+            last = common[-1]
+            rank_table[task] = {k: float(c.iqm[c.steps.index(last)]) for k, c in curves.items()}
+    if rank_table:
+        ranks = mean_ranks(rank_table)
+        lines += [
+            "",
+            "Mean rank over tasks (1 = best; each task ranks by IQM success at the last "
+            "evaluation every method on it reached):",
+            "",
+            "| method | mean rank | tasks |",
+            "|---|---:|---:|",
+        ]
+        for label in sorted(ranks, key=lambda k: (ranks[k], _method_key(k))):
+            count = sum(label in v for v in rank_table.values())
+            lines.append(f"| {label} | {ranks[label]:.2f} | {count} |")
+    # Across tasks: methods with the same number of seeds on every task.
+    overall: dict[str, Curve | None] = {}
+    if len(tasks) > 1:
+        for label in data.labels():
+            groups = [data.select(task, label) for task in tasks]
+            if all(groups):
+                overall[label] = curve(groups, reps)
+        if any(overall.values()):
+            lines += [
+                "",
+                f"All {len(tasks)} tasks together (IQM over every seed × task, bootstrap "
+                "stratified by task):",
+                "",
+                "| method | runs | @ 20k | @ 50k | @ 100k |",
+                "|---|---:|---|---|---|",
+            ]
+            for label, c in overall.items():
+                if c is not None:
+                    lines.append(
+                        f"| {label} | {c.runs}×{len(tasks)} "
+                        + "".join(f"| {_at(c, s)} " for s in FIXED_STEPS)
+                        + "|"
+                    )
+    lines += ["", *_where_ubp2_lost(per_task)]
+    if plot is not None:
+        _plot(per_task, overall, plot)
+        lines += ["", f"![IQM success against environment steps](img/{plot.name})"]
+    return "\n".join(lines)
+
+
+def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:
+    """One generated line per task where a method's final IQM is above UBP2's."""
+    out, compared = [], 0
+    for task, curves in per_task.items():
+        mine = curves.get("ubp2")
+        if mine is None:
+            continue
+        for label, c in curves.items():
+            if label == "ubp2" or c is None:
+                continue
+            common = sorted(set(mine.steps) & set(c.steps))
+            if not common:
+                continue
+            s = common[-1]
+            compared += 1
+            ours, theirs = mine.iqm[mine.steps.index(s)], c.iqm[c.steps.index(s)]
+            if theirs > ours:
+                out.append(
+                    f"- {task}: {label} is above UBP2 at {s:,} env steps "
+                    f"({theirs:.2f} against {ours:.2f})."
+                )
+    if not compared:
+        return []
+    if not out:
+        return ["UBP2's IQM is at or above every other method at the last common evaluation."]
+    return ["Where UBP2 did not win (generated from the runs):", "", *out]
+
+
+def _plot(
+    per_task: dict[str, dict[str, Curve | None]], overall: dict[str, Curve | None], path: Path
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = list(per_task.items())
+    if any(overall.values()):
+        panels = [("all tasks", overall), *panels]
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(4.6 * len(panels), 3.6), squeeze=False, sharey=True
+    )
+    for ax, (title, curves) in zip(axes[0], panels, strict=True):
+        for label, c in curves.items():
+            if c is None:
+                continue
+            (line,) = ax.plot(c.steps, c.iqm, label=f"{label} ({c.runs})")
+            ax.fill_between(c.steps, c.lower, c.upper, alpha=0.18, color=line.get_color())
+        ax.set_title(title)
+        ax.set_xlabel("environment steps")
+        ax.set_ylim(-0.05, 1.05)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0][0].set_ylabel("IQM evaluation success")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_docs_section(doc: Path, command: str, text: str, name: str = SECTION) -> None:
+    """Replace what lies between `<!-- NAME:begin -->` and `<!-- NAME:end -->` in `doc`."""
+    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+    head, rest = doc.read_text().split(begin)
+    _, tail = rest.split(end)
+    doc.write_text(f"{head}{begin}\n{command}\n\n{text}\n{end}{tail}")

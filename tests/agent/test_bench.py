@@ -1,0 +1,211 @@
+"""The learning-benchmark harness: IQM and stratified bootstrap, the report, the resumable grid."""
+
+import csv
+import importlib.util
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agent.bench.grid import Grid, Job, run_local
+from agent.bench.report import build, load
+from agent.bench.stats import iqm, mean_ranks, stratified_bootstrap_ci
+from agent.cli import main
+from agent.train import METRIC_FIELDS
+
+# A run of the toy task short enough for a test: two query rounds, two evaluations.
+TOY_OPTIONS = (
+    "--seed-env-steps 100 --eval-every-env-steps 200 --first-round-env-step 100 --no-compile"
+)
+
+
+def _toy_grid(methods=("ubp2", "mbp"), env_steps=300) -> Grid:
+    return Grid(
+        tasks=["toy-reach"],
+        methods=list(methods),
+        seeds=[0],
+        env_steps=env_steps,
+        budget=10,
+        queries_per_round=10,
+        round_every_env_steps=100,
+        train_options=TOY_OPTIONS,
+    )
+
+
+# --- statistics -----------------------------------------------------------------------------
+def test_iqm_is_the_mean_of_the_middle_half():
+    # 8 values: drop 2 at each end, average 3, 4, 5, 6.
+    assert iqm(np.arange(1.0, 9.0).reshape(8, 1)) == pytest.approx(4.5)
+    assert iqm(np.array([[1.0, 8.0], [2.0, 7.0], [3.0, 6.0], [4.0, 5.0]])) == pytest.approx(4.5)
+    # 3 values: ⌊3/4⌋ = 0 dropped, so the plain mean; an outlier among 4 values is dropped.
+    assert iqm(np.array([[0.0], [1.0], [1.0]])) == pytest.approx(2 / 3)
+    assert iqm(np.array([[0.0], [10.0], [1.0], [2.0]])) == pytest.approx(1.5)
+    # per step along a third axis
+    curves = np.stack([np.arange(1.0, 9.0), 10 * np.arange(1.0, 9.0)], axis=-1)[:, None, :]
+    np.testing.assert_allclose(iqm(curves), [4.5, 45.0])
+
+
+def test_bootstrap_is_stratified_by_task():
+    # Task A always 0, task B always 1: a bootstrap within each task always draws four 0s and
+    # four 1s, whose IQM is 0.5. A bootstrap over the pooled runs would not.
+    scores = np.array([[0.0, 1.0]] * 4)
+    lower, upper = stratified_bootstrap_ci(scores, reps=500)
+    assert lower == pytest.approx(0.5) and upper == pytest.approx(0.5)
+
+
+def test_bootstrap_interval_by_hand():
+    # One task, runs {0, 1}: resampled means are 0, 0.5, 1 with probability 1/4, 1/2, 1/4, so
+    # the 2.5 and 97.5 percentiles are 0 and 1; identical runs give a zero-width interval.
+    lower, upper = stratified_bootstrap_ci(np.array([[0.0], [1.0]]), reps=4000)
+    assert (float(lower), float(upper)) == (0.0, 1.0)
+    lower, upper = stratified_bootstrap_ci(np.full((3, 2, 4), 0.7), reps=200)
+    np.testing.assert_allclose(lower, 0.7)
+    np.testing.assert_allclose(upper, 0.7)
+
+
+def test_interval_narrows_with_more_runs_and_holds_the_estimate():
+    rng = np.random.default_rng(0)
+    few, many = rng.uniform(size=(4, 1)), rng.uniform(size=(64, 1))
+    lo_few, hi_few = stratified_bootstrap_ci(few)
+    lo_many, hi_many = stratified_bootstrap_ci(many)
+    assert hi_many - lo_many < hi_few - lo_few
+    assert lo_many <= iqm(many) <= hi_many
+
+
+def test_mean_ranks_average_ties():
+    table = {"a": {"x": 1.0, "y": 0.5, "z": 0.5}, "b": {"x": 0.2, "y": 0.9}}
+    # task a: x 1, y and z share 2.5; task b: y 1, x 2.
+    assert mean_ranks(table) == {"x": 1.5, "y": 1.75, "z": 2.5}
+
+
+# --- report ---------------------------------------------------------------------------------
+def _fake_run(root: Path, task: str, method: str, seed: int, successes: list[float]) -> None:
+    folder = root / task / method / f"seed{seed}"
+    folder.mkdir(parents=True)
+    with (folder / "metrics.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, METRIC_FIELDS)
+        writer.writeheader()
+        for i, success in enumerate(successes, start=1):
+            writer.writerow(
+                {
+                    "env_step": i * 10_000,
+                    "eval_success": success,
+                    "reward_accuracy": 0.9,
+                    "wall_s": i * 360.0,
+                }
+            )
+    summary = {"env_steps": len(successes) * 10_000, "budget_switch_env_step": 40_000}
+    (folder / "summary.json").write_text(json.dumps(summary))
+
+
+def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
+    results = tmp_path / "results"
+    for seed, values in enumerate(([0, 1.0], [0, 1.0], [0, 0.0])):
+        _fake_run(results, "door-close-v3", "ubp2", seed, [0.0] * 8 + values)
+        _fake_run(results, "door-close-v3", "mbp", seed, [0.0] * 10)
+        _fake_run(results, "window-close-v3", "ubp2", seed, [0.0] * 10)
+        _fake_run(results, "window-close-v3", "mbp", seed, [1.0] * 10)
+    plot = tmp_path / "img" / "learning.png"
+    text = build(results, plot, reps=300)
+    lines = text.splitlines()
+    row = next(line for line in lines if line.startswith("| door-close-v3 | ubp2 |"))
+    # 3 seeds at 100k: 1, 1, 0 -> IQM (= mean for 3) 0.67; wall 360 s per 10k = 0.10 h.
+    assert "| 0.67 [0.00, 1.00] |" in row and row.endswith("| 0.10 |")
+    assert "| 3 | 100,000 |" in row and "| 40,000 |" in row
+    # mean rank: ubp2 1st on door-close, 2nd on window-close -> 1.5 each
+    assert "| ubp2 | 1.50 | 2 |" in lines and "| mbp | 1.50 | 2 |" in lines
+    # across tasks at 100k: ubp2 values (1, 1, 0, 0, 0, 0) -> IQM of the middle 4 = 0.25
+    overall = next(line for line in lines if line.startswith("| ubp2 | 3×2 "))
+    assert overall.split("|")[-2].strip().startswith("0.25")
+    assert any("window-close-v3: mbp is above UBP2 at 100,000" in line for line in lines)
+    assert plot.exists() and plot.stat().st_size > 10_000
+
+
+def test_report_cli_writes_its_docs_section(tmp_path):
+    results = tmp_path / "results"
+    _fake_run(results, "door-close-v3", "ubp2", 0, [0.0, 1.0])
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n\n<!-- learning:begin -->\nold\n<!-- learning:end -->\ntail\n")
+    code = main(
+        [
+            "bench",
+            "report",
+            "--results",
+            str(results),
+            "--plot",
+            str(tmp_path / "l.png"),
+            "--write-docs",
+            str(doc),
+        ]
+    )
+    text = doc.read_text()
+    assert code == 0 and "old" not in text and "| door-close-v3 | ubp2 | 1 |" in text
+    assert text.endswith("<!-- learning:end -->\ntail\n")
+    assert main(["bench", "report", "--results", str(tmp_path / "none")]) == 2
+
+
+# --- the grid -------------------------------------------------------------------------------
+def test_job_folders_commands_and_task_budgets(tmp_path):
+    job = Job("door-close-v3", "pebble", 2, 100_000, teacher="mistake")
+    assert job.folder(tmp_path) == tmp_path / "door-close-v3" / "pebble@mistake" / "seed2"
+    args = job.train_args(tmp_path / "x", threads=1)
+    assert args[args.index("--budget") + 1] == "500" and "--resume" in args
+    assert args[args.index("--teacher") + 1] == "mistake"
+    drawer = Job("drawer-open-v3", "ubp2", 0, 100_000, budget=1000).train_args(tmp_path, 1)
+    assert drawer[drawer.index("--budget") + 1] == "1000"
+    assert drawer[drawer.index("--queries-per-round") + 1] == "100"
+
+
+def test_grid_runs_what_is_missing_and_resumes_without_redoing(tmp_path):
+    results = tmp_path / "results"
+    grid = _toy_grid(methods=("ubp2", "mbp"))
+    # mbp was finished by an earlier grid: it must not run again.
+    done = grid.jobs[1].folder(results)
+    done.mkdir(parents=True)
+    (done / "summary.json").write_text(json.dumps({"env_steps": 300}))
+    # a summary of a shorter run does not count as finished
+    assert [j.method for j in grid.pending(results)] == ["ubp2"]
+    assert [j.method for j in _toy_grid(env_steps=400).pending(results)] == ["ubp2", "mbp"]
+
+    events: list[tuple[str, str]] = []
+    status = run_local(
+        grid.pending(results), results, 2, 1, report=lambda e, j: events.append((e, j.method))
+    )
+    assert status == {grid.jobs[0]: 0} and events == [("start", "ubp2"), ("done", "ubp2")]
+    ubp2 = grid.jobs[0].folder(results)
+    rows = list(csv.DictReader((ubp2 / "metrics.csv").open()))
+    assert int(rows[-1]["env_step"]) == 300 and rows[-1]["eval_success"] != ""
+    assert grid.pending(results) == []
+    stamp = (ubp2 / "metrics.csv").stat().st_mtime_ns
+    assert main(["bench", "learning", "--tasks", "toy-reach", "--methods", "ubp2", "mbp",
+                 "--seeds", "0", "--env-steps", "300", "--results", str(results)]) == 0  # fmt: skip
+    assert (ubp2 / "metrics.csv").stat().st_mtime_ns == stamp
+
+
+def test_unknown_method_is_a_one_line_error(tmp_path, capsys):
+    code = main(["bench", "learning", "--methods", "nope", "--results", str(tmp_path)])
+    assert code == 2 and "unknown method 'nope'" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(
+    not os.environ.get("UBP2_REQUIRE_RAY") and importlib.util.find_spec("ray") is None,
+    reason="Ray is an optional extra (pip install 'ubp2[ray]'); make test requires it",
+)
+def test_ray_executor_on_a_local_ray_instance(tmp_path):
+    import ray
+
+    from agent.bench.grid import run_ray
+
+    results, workers = tmp_path / "results", tmp_path / "worker"
+    grid = _toy_grid(methods=("mbp",), env_steps=200)
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        status = run_ray(grid.pending(results), results, 1, worker_results=str(workers))
+    finally:
+        ray.shutdown()
+    assert status == {grid.jobs[0]: 0}
+    # the worker trained in its own folder; the files came back into the results folder
+    assert (workers / "toy-reach" / "mbp" / "seed0" / "checkpoint").is_dir()
+    assert load(results).runs[0].env_steps == 200 and grid.pending(results) == []
