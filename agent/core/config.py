@@ -272,7 +272,9 @@ METHOD_PRESETS: dict[str, str] = {
     "queries-entropy": "UBP2 planning, entropy query selection",
     "fixed-beta": "UBP2 with fixed β_r = β_d = β_v = 1",
     "horizon-1": "UBP2 with planning horizon 1",
+    "horizon-3": "UBP2 with planning horizon 3 (the default, named for ablation grids)",
     "horizon-5": "UBP2 with planning horizon 5",
+    "half-budget": "UBP2 with half the preference budget (and half the queries per round)",
     **BASELINE_PRESETS,
 }
 
@@ -296,6 +298,12 @@ def apply_method(config: AgentConfig, method: str) -> AgentConfig:
         bonus = replace(bonus, mode="fixed", beta_r=1.0, beta_d=1.0, beta_v=1.0)
     elif method.startswith("horizon-"):
         planner = replace(planner, horizon=int(method.removeprefix("horizon-")))
+    elif method == "half-budget":
+        query = replace(
+            query,
+            budget=query.budget // 2,
+            queries_per_round=max(1, query.queries_per_round // 2),
+        )
     elif method in BASELINE_PRESETS:
         config = _baseline_schedule(config)
         query = replace(config.query, method="disagreement")

@@ -1,0 +1,49 @@
+"""Named methods and ablations: each preset changes what its description says and nothing else."""
+
+from dataclasses import replace
+
+import pytest
+
+from agent.core.config import METHOD_PRESETS, AgentConfig, apply_method
+
+BASE = AgentConfig()
+BASE = replace(BASE, query=replace(BASE.query, budget=500, queries_per_round=50))
+
+
+def _diff(a: AgentConfig, b: AgentConfig) -> dict:
+    out = {}
+    for part, values in a.to_dict().items():
+        if isinstance(values, dict):
+            other = b.to_dict()[part]
+            out |= {f"{part}.{k}": other[k] for k, v in values.items() if other[k] != v}
+    return out
+
+
+@pytest.mark.parametrize(
+    ("method", "expected"),
+    [
+        ("ubp2", {}),
+        ("mbp", {"bonus.mode": "fixed", "query.method": "disagreement"}),
+        ("no-reward-bonus", {"bonus.use_reward_bonus": False}),
+        ("no-dynamics-bonus", {"bonus.use_dynamics_bonus": False}),
+        ("no-value-bonus", {"bonus.use_value_bonus": False}),
+        ("queries-uniform", {"query.method": "uniform"}),
+        ("queries-disagreement", {"query.method": "disagreement"}),
+        ("queries-entropy", {"query.method": "entropy"}),
+        ("fixed-beta", {"bonus.mode": "fixed", "bonus.beta_r": 1.0, "bonus.beta_d": 1.0,
+                        "bonus.beta_v": 1.0}),  # fmt: skip
+        ("horizon-1", {"planner.horizon": 1}),
+        ("horizon-3", {}),
+        ("horizon-5", {"planner.horizon": 5}),
+        ("half-budget", {"query.budget": 250, "query.queries_per_round": 25}),
+    ],
+)
+def test_ablation_presets_change_only_their_setting(method, expected):
+    config = apply_method(BASE, method)
+    assert config.method == method
+    assert _diff(BASE, config) == expected
+
+
+def test_every_preset_builds_a_valid_config():
+    for method in METHOD_PRESETS:
+        assert apply_method(BASE, method).method == method
