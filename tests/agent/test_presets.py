@@ -30,8 +30,7 @@ def _diff(a: AgentConfig, b: AgentConfig) -> dict:
         ("queries-uniform", {"query.method": "uniform"}),
         ("queries-disagreement", {"query.method": "disagreement"}),
         ("queries-entropy", {"query.method": "entropy"}),
-        ("fixed-beta", {"bonus.mode": "fixed", "bonus.beta_r": 1.0, "bonus.beta_d": 1.0,
-                        "bonus.beta_v": 1.0}),  # fmt: skip
+        ("fixed-beta", {"bonus.mode": "fixed", **{f"bonus.beta_{x}": 1.0 for x in "rdv"}}),
         ("horizon-1", {"planner.horizon": 1}),
         ("horizon-3", {}),
         ("horizon-5", {"planner.horizon": 5}),
