@@ -345,3 +345,46 @@ def test_a_resumed_run_ends_exactly_where_an_uninterrupted_one_does(tmp_path):
     for name, value in a["reward_model"].items():
         assert torch.equal(b["reward_model"][name], value), name
     assert b["labels"]["query_ids"] == a["labels"]["query_ids"] and len(a["labels"]["first"]) == 30
+
+
+# --- settings ---------------------------------------------------------------------------
+def test_baseline_presets_set_b_prefs_schedule_and_keep_explicit_settings():
+    config = apply_method(task_defaults("door-close-v3"), "pebble")
+    assert (config.run.action_repeat, config.run.seed_env_steps) == (1, 1000)
+    assert (config.query.segment_length, config.query.first_round_env_step) == (50, 10_000)
+    assert config.query.method == "disagreement" and not config.run.seed_pretraining
+    assert config.baseline == BaselineConfig()
+    given = task_defaults("door-close-v3")
+    given = replace(given, query=replace(given.query, segment_length=40, budget=1000))
+    config = apply_method(given, "rune")
+    assert (config.query.segment_length, config.query.budget) == (40, 1000)
+    assert apply_method(task_defaults("door-close-v3"), "ubp2").run.seed_pretraining
+
+
+def test_a_config_file_from_before_the_baselines_still_loads():
+    data = AgentConfig().to_dict()
+    del data["baseline"], data["run"]["seed_pretraining"]
+    config = AgentConfig.from_dict(data)
+    assert config == AgentConfig()
+    assert AgentConfig.from_dict(apply_method(AgentConfig(), "mrn").to_dict()).method == "mrn"
+
+
+def test_ubp2_train_runs_a_baseline_and_resumes_it(tmp_path, capsys):
+    import json
+
+    from agent.cli import main
+
+    out = tmp_path / "run"
+    args = [
+        "train", "--task", "toy-reach", "--method", "rune", "--budget", "20",
+        "--queries-per-round", "10", "--first-round-env-step", "150",
+        "--round-every-env-steps", "50", "--threads", "1", "--no-progress", "--out", str(out),
+    ]  # fmt: skip
+    assert main([*args, "--env-steps", "200"]) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["method"] == "rune" and config["run"]["seed_pretraining"] is False
+    assert config["baseline"]["rune_beta0"] == 0.05 and config["baseline"]["hidden_dim"] == 64
+    assert main([*args, "--env-steps", "300", "--resume"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["env_steps"] == 300 and summary["labels_used"] == 20
+    capsys.readouterr()
