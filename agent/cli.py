@@ -309,10 +309,12 @@ def _cmd_bench_learning(args: argparse.Namespace) -> int:
         print(f"{event}: {job.task} {job.label} seed {job.seed}", flush=True)
 
     if args.executor == "ray":
-        status = run_ray(pending, args.results, args.threads, args.ray_address, args.worker_results)
+        status = run_ray(
+            pending, args.results, args.threads, args.ray_address, args.worker_results, show
+        )
     else:
         parallel = args.parallel or max(1, (os.cpu_count() or 1) // args.threads)
-        status = run_local(pending, args.results, parallel, args.threads)
+        status = run_local(pending, args.results, parallel, args.threads, show)
     failed = [job for job, code in status.items() if code != 0]
     for job in failed:
         print(f"failed: {job.task} {job.label} seed {job.seed} (see its train.log)")

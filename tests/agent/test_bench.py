@@ -4,6 +4,8 @@ import csv
 import importlib.util
 import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -194,18 +196,19 @@ def test_unknown_method_is_a_one_line_error(tmp_path, capsys):
     reason="Ray is an optional extra (pip install 'ubp2[ray]'); make test requires it",
 )
 def test_ray_executor_on_a_local_ray_instance(tmp_path):
-    import ray
-
-    from agent.bench.grid import run_ray
-
+    # Through the command, in its own process: a Ray driver left in the test process would
+    # compete with torch's threads in every later test.
     results, workers = tmp_path / "results", tmp_path / "worker"
     grid = _toy_grid(methods=("mbp",), env_steps=200)
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
-    try:
-        status = run_ray(grid.pending(results), results, 1, worker_results=str(workers))
-    finally:
-        ray.shutdown()
-    assert status == {grid.jobs[0]: 0}
+    args = ["bench", "learning", "--executor", "ray", "--worker-results", str(workers),
+            "--tasks", "toy-reach", "--methods", "mbp", "--seeds", "0", "--env-steps", "200",
+            "--budget", "10", "--queries-per-round", "10", "--round-every-env-steps", "100",
+            "--train-options", TOY_OPTIONS, "--results", str(results)]  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-m", "agent.cli", *args], capture_output=True, text=True, timeout=600
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "submitted: toy-reach mbp seed 0" in done.stdout
     # the worker trained in its own folder; the files came back into the results folder
     assert (workers / "toy-reach" / "mbp" / "seed0" / "checkpoint").is_dir()
     assert load(results).runs[0].env_steps == 200 and grid.pending(results) == []
