@@ -157,7 +157,7 @@ def _train_config(args: argparse.Namespace):
         query=replace(config.query, **query),
         planner=replace(config.planner, compile=config.planner.compile and not args.no_compile),
     )
-    config = apply_method(config, args.method)
+    config = apply_method(config, args.method, frozenset(run) | frozenset(query))
     bonus, planner, query_cfg = config.bonus, config.planner, config.query
     if args.no_reward_bonus:
         bonus = replace(bonus, use_reward_bonus=False)

@@ -279,8 +279,13 @@ METHOD_PRESETS: dict[str, str] = {
 }
 
 
-def apply_method(config: AgentConfig, method: str) -> AgentConfig:
-    """Config for a named method or ablation (`METHOD_PRESETS`), on top of `config`."""
+def apply_method(
+    config: AgentConfig, method: str, given: frozenset[str] = frozenset()
+) -> AgentConfig:
+    """Config for a named method or ablation (`METHOD_PRESETS`), on top of `config`.
+
+    `given`: names of run and query settings the user set explicitly (the command line's
+    flags); a method's schedule never changes those, even where they equal the default."""
     if method not in METHOD_PRESETS:
         raise unknown_choice("method", method, METHOD_PRESETS)
     bonus, query, planner = config.bonus, config.query, config.planner
@@ -305,18 +310,18 @@ def apply_method(config: AgentConfig, method: str) -> AgentConfig:
             queries_per_round=max(1, query.queries_per_round // 2),
         )
     elif method in BASELINE_PRESETS:
-        config = _baseline_schedule(config)
+        config = _baseline_schedule(config, given)
         query = replace(config.query, method="disagreement")
     return replace(config, method=method, bonus=bonus, query=query, planner=planner).validate()
 
 
-def _baseline_schedule(config: AgentConfig) -> AgentConfig:
+def _baseline_schedule(config: AgentConfig, given: frozenset[str]) -> AgentConfig:
     """B-Pref's schedule for the model-free baselines: action repeat 1, segments of 50 steps,
     1,000 random steps, k-NN pre-training until the first query round at 10,000 (the toy task:
     100 random steps, first round at 500 as before), no seed pre-training pass.
 
-    Only settings still at the task's default change, so a value given on the command line
-    (which sets them before the method) is kept.
+    Only settings still at the task's default and not in `given` change, so a value given on
+    the command line (which sets them before the method) is kept.
     """
     base = task_defaults(config.run.task)
     if config.run.task == "toy-reach":
@@ -326,7 +331,11 @@ def _baseline_schedule(config: AgentConfig) -> AgentConfig:
         query_values = {"segment_length": 50, "first_round_env_step": 10_000}
 
     def unchanged(section: Any, default: Any, values: dict[str, Any]) -> dict[str, Any]:
-        return {k: v for k, v in values.items() if getattr(section, k) == getattr(default, k)}
+        return {
+            k: v
+            for k, v in values.items()
+            if k not in given and getattr(section, k) == getattr(default, k)
+        }
 
     run = replace(
         config.run,

@@ -86,3 +86,21 @@ def test_train_rejects_an_unknown_method_in_one_line(tmp_path):
     done = _ubp2("train", "--task", "toy-reach", "--method", "magic", cwd=tmp_path)
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and "ubp2, mbp" in done.stderr
+
+
+def test_explicit_flags_survive_a_methods_schedule():
+    from agent.cli import _train_config, build_parser
+
+    def config(*flags):
+        return _train_config(
+            build_parser().parse_args(["train", "--task", "door-close-v3", *flags])
+        )
+
+    # PEBBLE's schedule sets action repeat 1 and 50-step segments...
+    pebble = config("--method", "pebble")
+    assert (pebble.run.action_repeat, pebble.query.segment_length) == (1, 50)
+    # ...but not over values given on the command line, even when they equal UBP2's defaults
+    given = config("--method", "pebble", "--action-repeat", "2", "--segment-length", "25")
+    assert (given.run.action_repeat, given.query.segment_length) == (2, 25)
+    # half-budget halves the budget it is given
+    assert config("--method", "half-budget", "--budget", "400").query.budget == 200
