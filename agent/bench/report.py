@@ -123,16 +123,16 @@ def _at(c: Curve | None, step: int) -> str:
     return f"{c.iqm[i]:.2f} [{c.lower[i]:.2f}, {c.upper[i]:.2f}]"
 
 
-def _final(c: Curve | None) -> float | None:
-    return None if c is None else float(c.iqm[-1])
-
-
 def build(results: Path, plot: Path | None, reps: int = 2000) -> str:
     """The report as Markdown; also draws `plot` (PNG) when given."""
-    data = load(results)
-    tasks = data.tasks()
-    if not tasks:
+    everything = load(results)
+    if not everything.runs:
         raise FileNotFoundError(f"no runs under {results}")
+    # Curves and tables use finished runs only, so a run still going does not cut every
+    # curve of its method short; it is listed on its own at the end.
+    data = Results([r for r in everything.runs if r.finished])
+    running = [r for r in everything.runs if not r.finished]
+    tasks = data.tasks()
     per_task: dict[str, dict[str, Curve | None]] = {
         task: {label: curve([data.select(task, label)], reps) for label in data.labels(task)}
         for task in tasks
@@ -206,6 +206,17 @@ def build(results: Path, plot: Path | None, reps: int = 2000) -> str:
                         + "|"
                     )
     lines += ["", *_where_ubp2_lost(per_task)]
+    if running:
+        lines += [
+            "",
+            "Runs still going (not in the tables or curves above): evaluation success so far.",
+            "",
+            "| task | method | seed | env steps | evaluations (k env steps: success) |",
+            "|---|---|---:|---:|---|",
+        ]
+        for r in sorted(running, key=lambda r: (r.task, _method_key(r.label), r.seed)):
+            evals = ", ".join(f"{s // 1000}k: {v:.2f}" for s, v in sorted(r.evals.items()))
+            lines.append(f"| {r.task} | {r.label} | {r.seed} | {r.env_steps:,} | {evals} |")
     if plot is not None:
         _plot(per_task, overall, plot)
         lines += ["", f"![IQM success against environment steps](img/{plot.name})"]

@@ -83,7 +83,9 @@ def test_mean_ranks_average_ties():
 
 
 # --- report ---------------------------------------------------------------------------------
-def _fake_run(root: Path, task: str, method: str, seed: int, successes: list[float]) -> None:
+def _fake_run(
+    root: Path, task: str, method: str, seed: int, successes: list[float], finished: bool = True
+) -> None:
     folder = root / task / method / f"seed{seed}"
     folder.mkdir(parents=True)
     with (folder / "metrics.csv").open("w", newline="") as f:
@@ -98,8 +100,9 @@ def _fake_run(root: Path, task: str, method: str, seed: int, successes: list[flo
                     "wall_s": i * 360.0,
                 }
             )
-    summary = {"env_steps": len(successes) * 10_000, "budget_switch_env_step": 40_000}
-    (folder / "summary.json").write_text(json.dumps(summary))
+    if finished:
+        summary = {"env_steps": len(successes) * 10_000, "budget_switch_env_step": 40_000}
+        (folder / "summary.json").write_text(json.dumps(summary))
 
 
 def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
@@ -109,6 +112,8 @@ def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
         _fake_run(results, "door-close-v3", "mbp", seed, [0.0] * 10)
         _fake_run(results, "window-close-v3", "ubp2", seed, [0.0] * 10)
         _fake_run(results, "window-close-v3", "mbp", seed, [1.0] * 10)
+    # a fourth seed still running stays out of the curves (it would cut them at 30k)
+    _fake_run(results, "door-close-v3", "ubp2", 3, [0.0, 0.5, 1.0], finished=False)
     plot = tmp_path / "img" / "learning.png"
     text = build(results, plot, reps=300)
     lines = text.splitlines()
@@ -123,6 +128,7 @@ def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
     assert overall.split("|")[-2].strip().startswith("0.25")
     assert any("window-close-v3: mbp is above UBP2 at 100,000" in line for line in lines)
     assert plot.exists() and plot.stat().st_size > 10_000
+    assert lines[-3] == "| door-close-v3 | ubp2 | 3 | 30,000 | 10k: 0.00, 20k: 0.50, 30k: 1.00 |"
 
 
 def test_report_cli_writes_its_docs_section(tmp_path):
