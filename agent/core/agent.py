@@ -14,15 +14,14 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from agent.core import queries
 from agent.core.bonus import NO_BONUS, Betas, BonusTuner
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig
 from agent.core.planner import OptimisticMPPI
-from agent.core.queries import disagreement_score, select_queries
 from agent.core.reward_learning import LabelledPairs, bradley_terry_loss
-from agent.core.uncertainty import preference_probabilities
 from agent.core.world_model import WorldModel
-from agent.preferences import QueryPair, Segment
+from agent.preferences import QueryPair
 
 
 def autocast(enabled: bool):
@@ -281,51 +280,22 @@ class UBP2Agent:
     ) -> list[QueryPair]:
         """Draw candidate pairs from the whole buffer and keep the global top `count`."""
         q = self.config.query
-        length = q.segment_length
-        candidates = count * q.candidates_per_query
-        starts = buffer.sample_segments(2 * candidates, length, self.rng)
-        first, second = starts[:candidates], starts[candidates:]
-        returns = self.segment_returns(buffer, starts, length)
-        r0, r1 = returns[:, :candidates], returns[:, candidates:]
-        chosen, scores = select_queries(q.method, r0, r1, count, self.rng, q.promise_weight)
-        spread = disagreement_score(preference_probabilities(r0, r1)).numpy()
-        return [
-            QueryPair(
-                query_id=first_query_id + j,
-                first=Segment(int(first[i]), length),
-                second=Segment(int(second[i]), length),
-                score=float(scores[i]),
-                uncertainty=float(spread[i]),
-            )
-            for j, i in enumerate(chosen)
-        ]
+        return queries.propose_queries(
+            buffer, self._returns_of(buffer), q.method, count, q, first_query_id, self.rng
+        )
+
+    def _returns_of(self, buffer: ReplayBuffer):
+        return lambda starts, length: self.segment_returns(buffer, starts, length)
 
     def pair_disagreement(self, buffer: ReplayBuffer, pairs: Sequence[QueryPair]) -> np.ndarray:
         """Std over reward members of P(σ¹ ≻ σ⁰) for `pairs` under the current reward model."""
-        if not pairs:
-            return np.zeros(0)
-        length = pairs[0].first.length
-        starts = np.asarray([p.first.start for p in pairs] + [p.second.start for p in pairs])
-        returns = self.segment_returns(buffer, starts, length)
-        m = len(pairs)
-        return disagreement_score(preference_probabilities(returns[:, :m], returns[:, m:])).numpy()
+        return queries.pair_disagreement(self._returns_of(buffer), pairs)
 
-    @torch.no_grad()
     def reward_accuracy(
         self, buffer: ReplayBuffer, first: np.ndarray, second: np.ndarray, length: int
     ) -> float:
         """Agreement of the ensemble-mean reward with the true reward on pairs (ties excluded)."""
-        if len(first) == 0:
-            return float("nan")
-        starts = np.concatenate([first, second])
-        predicted = self.segment_returns(buffer, starts, length).mean(0).numpy()
-        true = buffer.oracle_segment_returns(starts, length)
-        m = len(first)
-        true_diff, pred_diff = true[m:] - true[:m], predicted[m:] - predicted[:m]
-        decided = np.abs(true_diff) > 1e-6
-        if not decided.any():
-            return float("nan")
-        return float(np.mean(np.sign(true_diff[decided]) == np.sign(pred_diff[decided])))
+        return queries.reward_accuracy(buffer, self._returns_of(buffer), first, second, length)
 
     # --- checkpoints --------------------------------------------------------------------
     def state_dict(self) -> dict:

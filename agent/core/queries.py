@@ -6,10 +6,15 @@ All scores take the members' segment returns R_k(σ⁰), R_k(σ¹) of M candidat
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+
 import numpy as np
 import torch
 
+from agent.core.buffer import ReplayBuffer
+from agent.core.config import QueryConfig
 from agent.core.uncertainty import preference_probabilities
+from agent.preferences import QueryPair, Segment
 
 
 def disagreement_score(p: torch.Tensor) -> torch.Tensor:
@@ -80,3 +85,74 @@ def select_queries(
         return rng.choice(m, size=k, replace=False), scores
     order = np.argsort(-scores, kind="stable")
     return order[:k], scores
+
+
+# --- the same questions for every learner --------------------------------------------------
+# `returns_of(starts, length)` gives each reward member's return of the segments starting at
+# buffer indices `starts`, shape (K, len(starts)): UBP2's latent reward heads or the baselines'
+# (s, a) ensemble. What follows only needs that.
+SegmentReturns = Callable[[np.ndarray, int], torch.Tensor]
+
+
+def propose_queries(
+    buffer: ReplayBuffer,
+    returns_of: SegmentReturns,
+    method: str,
+    count: int,
+    query: QueryConfig,
+    first_query_id: int,
+    rng: np.random.Generator,
+) -> list[QueryPair]:
+    """Draw `candidates_per_query` × `count` pairs from the whole buffer and keep the global
+    top `count` by `method` (`select_queries`), as numbered `QueryPair`s."""
+    length = query.segment_length
+    candidates = count * query.candidates_per_query
+    starts = buffer.sample_segments(2 * candidates, length, rng)
+    first, second = starts[:candidates], starts[candidates:]
+    returns = returns_of(starts, length)
+    r0, r1 = returns[:, :candidates], returns[:, candidates:]
+    chosen, scores = select_queries(method, r0, r1, count, rng, query.promise_weight)
+    spread = disagreement_score(preference_probabilities(r0, r1)).numpy()
+    return [
+        QueryPair(
+            query_id=first_query_id + j,
+            first=Segment(int(first[i]), length),
+            second=Segment(int(second[i]), length),
+            score=float(scores[i]),
+            uncertainty=float(spread[i]),
+        )
+        for j, i in enumerate(chosen)
+    ]
+
+
+def pair_disagreement(returns_of: SegmentReturns, pairs: Sequence[QueryPair]) -> np.ndarray:
+    """Std over reward members of P(σ¹ ≻ σ⁰) for `pairs`."""
+    if not pairs:
+        return np.zeros(0)
+    length = pairs[0].first.length
+    starts = np.asarray([p.first.start for p in pairs] + [p.second.start for p in pairs])
+    returns = returns_of(starts, length)
+    m = len(pairs)
+    return disagreement_score(preference_probabilities(returns[:, :m], returns[:, m:])).numpy()
+
+
+def reward_accuracy(
+    buffer: ReplayBuffer,
+    returns_of: SegmentReturns,
+    first: np.ndarray,
+    second: np.ndarray,
+    length: int,
+) -> float:
+    """Agreement of the ensemble-mean segment return with the true one on pairs (ties
+    excluded)."""
+    if len(first) == 0:
+        return float("nan")
+    starts = np.concatenate([first, second])
+    predicted = returns_of(starts, length).mean(0).float().numpy()
+    true = buffer.oracle_segment_returns(starts, length)
+    m = len(first)
+    true_diff, pred_diff = true[m:] - true[:m], predicted[m:] - predicted[:m]
+    decided = np.abs(true_diff) > 1e-6
+    if not decided.any():
+        return float("nan")
+    return float(np.mean(np.sign(true_diff[decided]) == np.sign(pred_diff[decided])))
