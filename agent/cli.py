@@ -62,6 +62,11 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
     ablations.add_argument(
         "--bonus-strength", type=float, help="ρ of every auto-tuned bonus (docs/algorithm.md)"
     )
+    ablations.add_argument(
+        "--no-budget-anneal",
+        action="store_true",
+        help="keep auto-tuned β from fading with the preference budget left",
+    )
     ablations.add_argument("--horizon", type=int, help="planning horizon in agent steps")
     parser.add_argument("--no-compile", action="store_true", help="do not torch.compile")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -168,6 +173,8 @@ def _train_config(args: argparse.Namespace):
     if args.fixed_beta is not None:
         b = args.fixed_beta
         bonus = replace(bonus, mode="fixed", beta_r=b, beta_d=b, beta_v=b)
+    if args.no_budget_anneal:
+        bonus = replace(bonus, anneal_with_budget=False)
     if args.bonus_strength is not None:
         r = args.bonus_strength
         bonus = replace(bonus, strength_r=r, strength_d=r, strength_v=r)

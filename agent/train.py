@@ -230,6 +230,7 @@ class Trainer:
                 s.round_first_query.append(s.next_query_id)
                 s.next_query_id += len(pairs)
                 self.budget.record_asked(len(pairs))
+                self._tell_budget()
                 self.outstanding.update({p.query_id: p for p in pairs})
                 self.feedback.submit(pairs, self.buffer)
                 asked = bool(pairs)
@@ -242,6 +243,10 @@ class Trainer:
             s.switch_env_step = s.env_step
             log.info("preference budget spent at env step %d: acting with the policy", s.env_step)
         return asked
+
+    def _tell_budget(self) -> None:
+        total = self.budget.total
+        self.agent.set_budget_left(self.budget.remaining / total if total > 0 else 0.0)
 
     def _learn_from(self, answers) -> None:
         if not answers:
@@ -284,6 +289,7 @@ class Trainer:
         for qid in withdrawn:
             self.outstanding.pop(qid, None)
         self.budget.record_withdrawn(len(withdrawn))
+        self._tell_budget()
         log.info("withdrew %d unanswered queries (stale or uninformative)", len(withdrawn))
 
     # --- evaluation ---------------------------------------------------------------------
@@ -388,6 +394,7 @@ class Trainer:
             self.feedback.load_state_dict(trainer["feedback"])
         self.agent.load_state_dict(torch.load(folder / "agent.pt", weights_only=False))
         self.buffer.load(folder / "buffer.npz")
+        self._tell_budget()
         for _ in range(self.state.episode):  # replay the goal sequence to where it stopped
             self.env.reset()
         if hasattr(self.feedback, "resubmit"):

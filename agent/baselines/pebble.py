@@ -88,6 +88,9 @@ class PEBBLEAgent:
         action = self.sac.act(torch.as_tensor(obs, dtype=torch.float32)[None], not explore)
         return action[0].numpy().astype(np.float64)
 
+    def set_budget_left(self, fraction: float) -> None:
+        """The baselines' exploration does not depend on the budget left (RUNE decays by step)."""
+
     def eval_action(self, obs: np.ndarray, planning: bool) -> np.ndarray:
         """Evaluation: the actor's mean action, whatever the phase."""
         return self.policy_action(obs, explore=False)

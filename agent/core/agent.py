@@ -92,6 +92,11 @@ class UBP2Agent:
             self.tuner.observe(stats)
         return action
 
+    def set_budget_left(self, fraction: float) -> None:
+        """The trainer's news of the preference budget: the fraction not yet asked."""
+        self.tuner.set_budget_left(fraction)
+        self.last_betas = self.tuner.betas()
+
     def eval_action(self, obs: np.ndarray, planning: bool) -> np.ndarray:
         """What evaluation episodes do: plan with every β = 0 and no noise while the agent
         plans, act with π (no noise) once it has switched."""

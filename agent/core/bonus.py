@@ -10,6 +10,8 @@
   is as uncertain as it has ever been, and fades as B_x falls below that peak.
 - c_π ∈ [0, 1]: running mean of the policy prior's action std (capped at 1): optimism fades as
   the policy becomes sure of what to do.
+- b ∈ [0, 1] (when `anneal_with_budget`): the fraction of the preference budget not yet
+  asked, set by the trainer through `set_budget_left`; β_x is multiplied by it.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ class BonusTuner:
         self.spread = 0.0
         self.peak = {x: 0.0 for x in TERMS}
         self.policy_uncertainty = 1.0
+        self.budget_left = 1.0
         self.updates = 0
 
     def _enabled(self, term: str) -> bool:
@@ -60,16 +63,23 @@ class BonusTuner:
             values = {"r": c.beta_r, "d": c.beta_d, "v": c.beta_v}
         else:
             strength = {"r": c.strength_r, "d": c.strength_d, "v": c.strength_v}
+            anneal = self.budget_left if c.anneal_with_budget else 1.0
             values = {}
             for x in TERMS:
                 peak = self.peak[x]
                 raw = (
-                    strength[x] * self.policy_uncertainty * self.spread / peak
+                    strength[x] * anneal * self.policy_uncertainty * self.spread / peak
                     if peak > 1e-8
                     else 0.0
                 )
                 values[x] = min(max(raw, 0.0), c.beta_max)
         return Betas(**{x: values[x] if self._enabled(x) else 0.0 for x in TERMS})
+
+    def set_budget_left(self, fraction: float) -> None:
+        """Fraction of the preference budget not yet asked (1 at the start, 0 when spent)."""
+        if not 0.0 <= fraction <= 1.0:
+            raise ValueError(f"budget fraction must be in [0, 1], got {fraction}")
+        self.budget_left = fraction
 
     def observe(self, stats: PlanStatistics) -> None:
         c = self.config
@@ -85,6 +95,7 @@ class BonusTuner:
             "spread": self.spread,
             "peak": dict(self.peak),
             "policy_uncertainty": self.policy_uncertainty,
+            "budget_left": self.budget_left,
             "updates": self.updates,
         }
 
@@ -92,4 +103,5 @@ class BonusTuner:
         self.spread = state["spread"]
         self.peak = dict(state["peak"])
         self.policy_uncertainty = state["policy_uncertainty"]
+        self.budget_left = state.get("budget_left", 1.0)  # absent in checkpoints before it
         self.updates = state["updates"]

@@ -83,6 +83,10 @@ class BonusConfig:
     use_value_bonus: bool = True
     beta_max: float = 100.0
     """Upper bound on every β."""
+    anneal_with_budget: bool = True
+    """In 'auto' mode, scale every β by the fraction of the preference budget not yet asked:
+    optimism buys information for the queries still to come, so it fades to a tenth by the
+    last round (docs/algorithm.md, revision of session 4)."""
     ema: float = 0.05
     """Rate of the running averages the tuner keeps."""
     peak_decay: float = 0.9999

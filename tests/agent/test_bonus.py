@@ -62,3 +62,29 @@ def test_tuner_state_round_trips():
     b = BonusTuner(BonusConfig())
     b.load_state_dict(a.state_dict())
     assert a.betas() == b.betas()
+
+
+def test_auto_betas_fade_with_the_budget_left_and_fixed_ones_do_not():
+    stats = _stats()
+    full = BonusTuner(BonusConfig())
+    full.observe(stats)
+    tuner = BonusTuner(BonusConfig())
+    tuner.observe(stats)
+    tuner.set_budget_left(0.25)
+    for x in ("r", "d", "v"):
+        assert getattr(tuner.betas(), x) == pytest.approx(0.25 * getattr(full.betas(), x))
+    tuner.set_budget_left(0.0)
+    assert tuner.betas() == type(tuner.betas())(0.0, 0.0, 0.0)
+    restored = BonusTuner(BonusConfig())
+    restored.load_state_dict(tuner.state_dict())
+    assert restored.budget_left == 0.0
+
+    kept = BonusTuner(BonusConfig(anneal_with_budget=False))
+    kept.observe(stats)
+    kept.set_budget_left(0.25)
+    assert kept.betas() == full.betas()
+    fixed = BonusTuner(BonusConfig(mode="fixed", beta_r=0.3, beta_d=0.2, beta_v=0.1))
+    fixed.set_budget_left(0.25)
+    assert fixed.betas() == type(fixed.betas())(0.3, 0.2, 0.1)
+    with pytest.raises(ValueError, match="budget fraction"):
+        tuner.set_budget_left(1.5)

@@ -104,3 +104,16 @@ def test_explicit_flags_survive_a_methods_schedule():
     assert (given.run.action_repeat, given.query.segment_length) == (2, 25)
     # half-budget halves the budget it is given
     assert config("--method", "half-budget", "--budget", "400").query.budget == 200
+
+
+def test_ablation_switches_reach_the_bonus_config():
+    from agent.cli import _train_config, build_parser
+
+    def bonus(*flags):
+        args = build_parser().parse_args(["train", "--task", "door-close-v3", *flags])
+        return _train_config(args).bonus
+
+    assert bonus().anneal_with_budget and bonus().use_dynamics_bonus
+    assert not bonus("--no-budget-anneal").anneal_with_budget
+    assert not bonus("--no-dynamics-bonus").use_dynamics_bonus
+    assert bonus("--bonus-strength", "0.2").strength_v == 0.2

@@ -76,6 +76,7 @@ def test_run_respects_the_budget_switches_to_the_policy_and_logs_everything(tmp_
     assert json.loads((tmp_path / "config.json").read_text())["query"]["budget"] == 30
     assert (tmp_path / "checkpoint" / "agent.pt").exists()
     assert len(trainer.agent.labels) == 30
+    assert trainer.agent.tuner.budget_left == 0.0  # every query asked: optimism has faded out
 
 
 def test_resume_continues_without_repeating_or_losing_labels(tmp_path):
