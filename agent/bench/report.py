@@ -19,6 +19,8 @@ from agent.bench.stats import iqm, mean_ranks, stratified_bootstrap_ci
 
 ORDER = ("ubp2", "mbp", "pebble", "rune", "mrn")
 FIXED_STEPS = (20_000, 50_000, 100_000)
+TARGET = 0.8
+"""Evaluation success the issues ask a method to reach within the last fixed step."""
 SECTION = "learning"
 
 
@@ -34,6 +36,9 @@ class Run:
     wall_s: float
     switch_env_step: int | None
     finished: bool
+    plan_success: float | None = None
+    """Fraction of the training episodes of the planning phase that succeeded (what the
+    optimistic planner's exploration costs in episodes that reach the goal)."""
 
 
 @dataclass
@@ -80,6 +85,11 @@ def load(results: Path) -> Results:
             for r in rows
             if r.get("reward_accuracy") not in (None, "", "nan")
         }
+        planned = [
+            float(r["episode_success"])
+            for r in rows
+            if r.get("phase") == "plan" and r.get("episode_success") not in (None, "")
+        ]
         summary_path = folder / "summary.json"
         summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
         out.runs.append(
@@ -93,6 +103,7 @@ def load(results: Path) -> Results:
                 wall_s=float(rows[-1]["wall_s"] or 0.0),
                 switch_env_step=summary.get("budget_switch_env_step"),
                 finished=bool(summary),
+                plan_success=float(np.mean(planned)) if planned else None,
             )
         )
     return out
@@ -140,11 +151,16 @@ def build(results: Path, plot: Path | None, reps: int = 2000) -> str:
     lines = [
         "Evaluation success (3 episodes, exploiting: no optimism bonus, no action noise) against "
         "environment steps. IQM over seeds with 95% stratified-bootstrap confidence intervals "
-        f"({reps} replications); with 3 seeds the IQM of one task is the mean.",
+        f"({reps} replications); with 3 seeds the IQM of one task is the mean. "
+        f"'Seeds ≥ {TARGET}': runs whose evaluation success reached {TARGET} at some evaluation "
+        f"up to {FIXED_STEPS[-1]:,} env steps. 'Training episodes won while planning': fraction "
+        "of the training episodes before the budget switch that succeeded.",
         "",
         "| task | method | seeds | env steps | success @ 20k | @ 50k | @ 100k "
+        f"| seeds ≥ {TARGET} by {FIXED_STEPS[-1] // 1000}k "
+        "| training episodes won while planning "
         "| reward accuracy (last) | budget spent at | wall h / 10k env steps |",
-        "|---|---|---:|---:|---|---|---|---:|---:|---:|",
+        "|---|---|---:|---:|---|---|---|---:|---:|---:|---:|---:|",
     ]
     for task in tasks:
         for label in data.labels(task):
@@ -155,6 +171,13 @@ def build(results: Path, plot: Path | None, reps: int = 2000) -> str:
             wall = [r.wall_s / r.env_steps * 10_000 / 3600 for r in runs if r.env_steps]
             cells = [task, label, str(len(runs)), f"{min(r.env_steps for r in runs):,}"]
             cells += [_at(c, s) for s in FIXED_STEPS]
+            reached = sum(
+                any(v >= TARGET for step, v in r.evals.items() if step <= FIXED_STEPS[-1])
+                for r in runs
+            )
+            cells.append(f"{reached}/{len(runs)}")
+            planned = [r.plan_success for r in runs if r.plan_success is not None]
+            cells.append(f"{np.mean(planned):.2f}" if planned else "–")
             cells.append(f"{np.mean(acc):.3f}" if acc else "–")
             cells.append(f"{np.mean(switch):,.0f}" if switch else "–")
             cells.append(f"{np.mean(wall):.2f}" if wall else "–")

@@ -84,13 +84,22 @@ def test_mean_ranks_average_ties():
 
 # --- report ---------------------------------------------------------------------------------
 def _fake_run(
-    root: Path, task: str, method: str, seed: int, successes: list[float], finished: bool = True
+    root: Path,
+    task: str,
+    method: str,
+    seed: int,
+    successes: list[float],
+    finished: bool = True,
+    planned: tuple[int, ...] = (),
 ) -> None:
     folder = root / task / method / f"seed{seed}"
     folder.mkdir(parents=True)
     with (folder / "metrics.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, METRIC_FIELDS)
         writer.writeheader()
+        for won in planned:  # training episodes while planning
+            writer.writerow({"env_step": 5_000, "phase": "plan", "episode_success": won})
+        writer.writerow({"env_step": 6_000, "phase": "policy", "episode_success": 1})
         for i, success in enumerate(successes, start=1):
             writer.writerow(
                 {
@@ -108,7 +117,7 @@ def _fake_run(
 def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
     results = tmp_path / "results"
     for seed, values in enumerate(([0, 1.0], [0, 1.0], [0, 0.0])):
-        _fake_run(results, "door-close-v3", "ubp2", seed, [0.0] * 8 + values)
+        _fake_run(results, "door-close-v3", "ubp2", seed, [0.0] * 8 + values, planned=(1, 0, 0, 0))
         _fake_run(results, "door-close-v3", "mbp", seed, [0.0] * 10)
         _fake_run(results, "window-close-v3", "ubp2", seed, [0.0] * 10)
         _fake_run(results, "window-close-v3", "mbp", seed, [1.0] * 10)
@@ -121,6 +130,11 @@ def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
     # 3 seeds at 100k: 1, 1, 0 -> IQM (= mean for 3) 0.67; wall 360 s per 10k = 0.10 h.
     assert "| 0.67 [0.00, 1.00] |" in row and row.endswith("| 0.10 |")
     assert "| 3 | 100,000 |" in row and "| 40,000 |" in row
+    # two of three seeds reached 0.8; a quarter of the planning-phase episodes succeeded
+    # (the policy-phase episode does not count)
+    assert "| 2/3 | 0.25 |" in row
+    mbp = next(line for line in lines if line.startswith("| door-close-v3 | mbp |"))
+    assert "| 0/3 | – |" in mbp
     # mean rank: ubp2 1st on door-close, 2nd on window-close -> 1.5 each
     assert "| ubp2 | 1.50 | 2 |" in lines and "| mbp | 1.50 | 2 |" in lines
     # across tasks at 100k: ubp2 values (1, 1, 0, 0, 0, 0) -> IQM of the middle 4 = 0.25
