@@ -294,15 +294,24 @@ class HttpFeedback:
             proc.start()
             self._workers.append(proc)
 
+    def _stop_workers(self, timeout: float) -> None:
+        """Let the render workers finish every pair queued so far, then stop them (a worker
+        still busy after `timeout` seconds is terminated)."""
+        if self._jobs is None:
+            return
+        for _ in self._workers:
+            self._jobs.put(None)  # after the queued jobs: each worker ends when it reaches one
+        deadline = time.monotonic() + timeout
+        for proc in self._workers:
+            proc.join(timeout=max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                proc.terminate()
+        self._drain_results()
+        self._workers, self._jobs = [], None
+
     def close(self) -> None:
         self._stop.set()
-        if self._jobs is not None:
-            for _ in self._workers:
-                self._jobs.put(None)
-            for proc in self._workers:
-                proc.join(timeout=30)
-                if proc.is_alive():
-                    proc.terminate()
+        self._stop_workers(timeout=30)
         self._metrics.put(None)
         if self._thread is not None:
             self._thread.join(timeout=self._poll_wait + 15)
@@ -350,7 +359,9 @@ class HttpFeedback:
 
     def finish(self) -> list[Answer]:
         """End of the run: mark the experiment finished (the service hands out no more of its
-        pairs and accepts no more labels), then collect every label still on its way."""
+        pairs and accepts no more labels), then collect every label still on its way. Pairs
+        asked near the end are rendered and stored first, so no clip is left without its pair."""
+        self._stop_workers(timeout=600)
         self.client.call("PATCH", self._base, json={"status": "finished"})
         self._stop.set()
         if self._thread is not None:
