@@ -74,14 +74,8 @@ def main() -> None:
         )
         work = args.out / f"encoder-{trains_encoder}"
         shutil.rmtree(work, ignore_errors=True)
-        work.mkdir(parents=True)
-        for name in ("checkpoint", "config.json", "metrics.csv"):
-            src = args.run / name
-            dst = work / name
-            if src.is_dir():
-                shutil.copytree(src, dst)
-            else:
-                dst.write_bytes(src.read_bytes())
+        # a copy of the run (the trainer resumes from it and appends to its metrics)
+        shutil.copytree(args.run, work, ignore=shutil.ignore_patterns("train.log", "summary.json"))
         feedback = TeacherFeedback(make_teacher("oracle", seed=base.run.seed))
         trainer = Trainer(config, work, feedback, resume=True)
         agent, buffer = trainer.agent, trainer.buffer
