@@ -44,6 +44,11 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--teacher", default="oracle", help="scripted teacher (B-Pref family)")
     parser.add_argument("--out", type=Path, default=Path("data/runs/latest"))
     parser.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint")
+    parser.add_argument(
+        "--keep-checkpoints",
+        action="store_true",
+        help="also keep every checkpoint as OUT/checkpoints/env<step>/ (to branch from)",
+    )
     parser.add_argument("--size", help=f"model and planner size: {', '.join(SIZE_PRESETS)}")
     parser.add_argument("--threads", type=int, default=2, help="torch threads")
     parser.add_argument("--action-repeat", type=int)
@@ -147,6 +152,8 @@ def _train_config(args: argparse.Namespace):
     task = canonical_task(args.task)
     config = apply_size(task_defaults(task), args.size) if args.size else task_defaults(task)
     run = {"seed": args.seed, "teacher": args.teacher, "threads": args.threads}
+    if args.keep_checkpoints:
+        run["keep_checkpoints"] = True
     for name in ("env_steps", "action_repeat", "seed_env_steps", "eval_every_env_steps"):
         if getattr(args, name) is not None:
             run[name] = getattr(args, name)
@@ -190,9 +197,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from agent.errors import ConfigError
     from agent.feedback import TeacherFeedback
     from agent.teachers import make_teacher
-    from agent.train import Trainer
+    from agent.train import Trainer, branch, unbranch
 
     config = _train_config(args)
     feedback = TeacherFeedback(make_teacher(config.run.teacher, seed=config.run.seed + 17))
@@ -220,7 +228,23 @@ def _cmd_train(args: argparse.Namespace) -> int:
             )
             progress.update(bar, completed=row["env_step"], live=live)
 
-        trainer = Trainer(config, args.out, feedback, resume=args.resume, progress=show)
+        resume, branched = args.resume, False
+        if args.branch_from is not None and not (resume and (args.out / "checkpoint").exists()):
+            step = branch(args.branch_from, args.out)
+            resume = branched = True
+        try:
+            trainer = Trainer(config, args.out, feedback, resume=resume, progress=show)
+        except (RuntimeError, KeyError) as exc:
+            if not branched:
+                raise
+            unbranch(args.out)
+            first_line = str(exc).strip().splitlines()[0].rstrip(":")
+            raise ConfigError(
+                f"the checkpoint in {args.branch_from} does not fit these settings "
+                f"(a different --size or method?): {first_line}"
+            ) from None
+        if branched:
+            progress.console.print(f"branched from {args.branch_from} at env step {step:,}")
         summary = trainer.run()
     print(json.dumps(summary, indent=2))
     print(f"metrics: {(args.out / 'metrics.csv').resolve()}")
@@ -464,6 +488,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = sub.add_parser("train", help="train UBP2 or a baseline with a scripted teacher")
     _add_train_options(train)
+    train.add_argument(
+        "--branch-from",
+        type=Path,
+        metavar="CHECKPOINT",
+        help="start OUT from another run's checkpoint folder (e.g. RUN/checkpoints/env0020000)"
+        " and go on with these settings",
+    )
     train.set_defaults(run=_cmd_train)
 
     from backend.cli import add_commands

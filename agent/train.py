@@ -2,7 +2,9 @@
 
 Writes into `out_dir`: `config.json` (resolved settings), `metrics.csv` (one row per training
 episode; evaluation columns filled when an evaluation ran), `summary.json`, and `checkpoint/`
-(written at episode ends, atomically; `resume=True` continues from it).
+(written at episode ends, atomically; `resume=True` continues from it). With
+`run.keep_checkpoints`, every scheduled checkpoint is also kept as `checkpoints/env<step>/`;
+`branch()` starts a new run folder from one of them.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig
 from agent.envs import make_env
 from agent.envs.types import PreferenceEnv
+from agent.errors import ConfigError
 from agent.feedback import FeedbackSource
 from agent.preferences import QueryPair
 
@@ -120,10 +123,15 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         if resume and (self.out / "checkpoint" / "trainer.json").exists():
             self._load_checkpoint()
+            if not (self.out / "config.json").exists():  # a branch: its own settings
+                self._write_config()
         else:
-            (self.out / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+            self._write_config()
             with (self.out / "metrics.csv").open("w", newline="") as f:
                 csv.DictWriter(f, METRIC_FIELDS).writeheader()
+
+    def _write_config(self) -> None:
+        (self.out / "config.json").write_text(json.dumps(self.config.to_dict(), indent=2))
 
     # --- the loop -----------------------------------------------------------------------
     def run(self) -> dict:
@@ -142,8 +150,11 @@ class Trainer:
             if hasattr(self.feedback, "report"):
                 self.feedback.report(row)
             asked = self._remote and self._ask_and_learn(select=True)
-            if asked or s.env_step >= s.next_checkpoint_env_step or s.env_step >= r.env_steps:
+            scheduled = s.env_step >= s.next_checkpoint_env_step or s.env_step >= r.env_steps
+            if asked or scheduled:
                 self._save_checkpoint()
+                if scheduled and r.keep_checkpoints:
+                    self._keep_checkpoint()
                 if s.env_step >= s.next_checkpoint_env_step:
                     s.next_checkpoint_env_step += r.checkpoint_every_env_steps
         if hasattr(self.feedback, "finish"):
@@ -383,6 +394,12 @@ class Trainer:
         shutil.rmtree(old, ignore_errors=True)
         log.info("checkpoint at env step %d", self.state.env_step)
 
+    def _keep_checkpoint(self) -> None:
+        kept = self.out / "checkpoints" / f"env{self.state.env_step:07d}"
+        shutil.rmtree(kept, ignore_errors=True)
+        shutil.copytree(self.out / "checkpoint", kept)
+        shutil.copy2(self.out / "metrics.csv", kept / "metrics.csv")
+
     def _load_checkpoint(self) -> None:
         folder = self.out / "checkpoint"
         trainer = json.loads((folder / "trainer.json").read_text())
@@ -409,6 +426,41 @@ class Trainer:
             writer = csv.DictWriter(f, METRIC_FIELDS)
             writer.writeheader()
             writer.writerows(rows)
+
+
+CHECKPOINT_FILES = ("agent.pt", "buffer.npz", "trainer.json")
+
+
+def branch(checkpoint: Path, out: Path) -> int:
+    """Make `out` a new run that continues from `checkpoint` (a run's `checkpoint/` or one kept
+    under `checkpoints/`): the agent, buffer, labels and metrics up to that step are copied, and
+    the trainer then resumes there with its own settings (e.g. an ablation). Returns the step."""
+    checkpoint, out = Path(checkpoint), Path(out)
+    missing = [name for name in CHECKPOINT_FILES if not (checkpoint / name).exists()]
+    if missing:
+        raise ConfigError(f"{checkpoint} is not a checkpoint folder (no {', '.join(missing)})")
+    metrics = checkpoint / "metrics.csv"
+    if not metrics.exists():
+        metrics = checkpoint.parent / "metrics.csv"
+    if not metrics.exists():
+        raise ConfigError(f"no metrics.csv in {checkpoint} or beside it")
+    if (out / "checkpoint").exists() or (out / "metrics.csv").exists():
+        raise ConfigError(f"{out} already holds a run; branch into a new folder")
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copytree(checkpoint, out / "checkpoint", ignore=shutil.ignore_patterns("metrics.csv"))
+    shutil.copy2(metrics, out / "metrics.csv")
+    env_step = json.loads((checkpoint / "trainer.json").read_text())["state"]["env_step"]
+    note = {"checkpoint": str(checkpoint.resolve()), "env_step": env_step}
+    (out / "branched_from.json").write_text(json.dumps(note, indent=2))
+    return env_step
+
+
+def unbranch(out: Path) -> None:
+    """Remove what `branch` (and a trainer that could not load it) put in `out`."""
+    out = Path(out)
+    shutil.rmtree(out / "checkpoint", ignore_errors=True)
+    for name in ("metrics.csv", "branched_from.json", "config.json"):
+        (out / name).unlink(missing_ok=True)
 
 
 def _pair_to_json(pair: QueryPair) -> dict:

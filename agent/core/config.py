@@ -157,6 +157,9 @@ class RunConfig:
     eval_every_env_steps: int = 10_000
     eval_episodes: int = 3
     checkpoint_every_env_steps: int = 10_000
+    keep_checkpoints: bool = False
+    """Also keep each scheduled checkpoint as `checkpoints/env<step>/` (with the metrics so
+    far), so that later runs can branch from it (`ubp2 train --branch-from`)."""
     accuracy_pairs: int = 500
     """Held-out random pairs (never shown to the teacher) scoring reward_accuracy."""
     teacher: str = "oracle"

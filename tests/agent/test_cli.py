@@ -117,3 +117,29 @@ def test_ablation_switches_reach_the_bonus_config():
     assert not bonus("--no-budget-anneal").anneal_with_budget
     assert not bonus("--no-dynamics-bonus").use_dynamics_bonus
     assert bonus("--bonus-strength", "0.2").strength_v == 0.2
+
+
+def test_train_branches_from_a_kept_checkpoint_and_refuses_one_that_does_not_fit(tmp_path, capsys):
+    import json
+
+    common = ["--task", "toy-reach", "--env-steps", "600", "--threads", "1", "--no-progress"]
+    source = tmp_path / "source"
+    args = ["train", *common, "--size", "tiny", "--keep-checkpoints", "--out", str(source)]
+    assert main(args) == 0
+    kept = source / "checkpoints" / "env0000600"
+    assert (kept / "agent.pt").exists()
+
+    misfit = tmp_path / "misfit"
+    capsys.readouterr()
+    wrong = ["--size", "tdmpc2", "--branch-from", str(kept), "--out", str(misfit)]
+    assert main(["train", *common, *wrong]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not fit these settings" in err[0], err
+    assert list(misfit.iterdir()) == []  # nothing half-made left behind: the user can retry
+
+    out = tmp_path / "mbp"
+    more = ["--size", "tiny", "--method", "mbp", "--env-steps", "900"]
+    assert main(["train", *common[:2], *more, "--branch-from", str(kept), "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["env_steps"] == 900
+    assert json.loads((out / "config.json").read_text())["method"] == "mbp"

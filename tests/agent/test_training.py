@@ -9,10 +9,11 @@ import pytest
 
 from agent.core.budget import BudgetExceededError, PreferenceBudget
 from agent.core.config import task_defaults
+from agent.errors import ConfigError
 from agent.feedback import TeacherFeedback
 from agent.preferences import Answer, Choice
 from agent.teachers import make_teacher
-from agent.train import METRIC_FIELDS, Trainer
+from agent.train import METRIC_FIELDS, Trainer, branch
 
 
 def _short_config(env_steps=800, budget=30, **query):
@@ -106,3 +107,43 @@ def test_skipping_teacher_spends_budget_without_labels(tmp_path):
     trainer = Trainer(config, tmp_path, TeacherFeedback(make_teacher("skip", 0, skip_fraction=1e9)))
     summary = trainer.run()
     assert summary["queries_asked"] == 30 and summary["labels_used"] == 0
+
+
+def test_kept_checkpoints_let_a_new_run_branch_with_other_settings(tmp_path):
+    config = _short_config()
+    source = tmp_path / "source"
+    config = replace(config, run=replace(config.run, keep_checkpoints=True))
+    Trainer(config, source, TeacherFeedback(make_teacher("oracle", 0))).run()
+    kept = sorted((source / "checkpoints").iterdir())
+    assert [k.name for k in kept] == ["env0000400", "env0000800"]
+    for folder in kept:  # each holds the metrics up to its own step, no further
+        steps = [int(r["env_step"]) for r in _rows(folder)]
+        assert steps[-1] == int(folder.name[3:])
+    source_rows = _rows(source)
+
+    out = tmp_path / "branch"
+    assert branch(kept[0], out) == 400
+    fixed = replace(config.bonus, mode="fixed", beta_r=0.0, beta_d=0.0, beta_v=0.0)
+    other = replace(config, bonus=fixed, run=replace(config.run, keep_checkpoints=False))
+    branched = Trainer(other, out, TeacherFeedback(make_teacher("oracle", 0)), resume=True)
+    assert branched.state.env_step == 400
+    assert len(branched.agent.labels) == 30  # both rounds (env steps 200 and 400) were answered
+    assert json.loads((out / "config.json").read_text())["bonus"]["mode"] == "fixed"
+    assert json.loads((out / "branched_from.json").read_text())["env_step"] == 400
+    branched.run()
+    rows, before = _rows(out), _rows(kept[0])
+    assert rows[: len(before)] == before  # the history up to the branch, as it was
+    assert int(rows[-1]["env_step"]) == 800
+    assert all(r["beta_r"] == r["beta_d"] == "0" for r in rows[len(before) :])
+    assert _rows(source) == source_rows  # the source run is left as it was
+    assert not (out / "checkpoints").exists()
+
+
+def test_branch_refuses_what_is_not_a_checkpoint_or_an_occupied_folder(tmp_path):
+    with pytest.raises(ConfigError, match="not a checkpoint folder"):
+        branch(tmp_path, tmp_path / "new")
+    config = _short_config(env_steps=400)
+    Trainer(config, tmp_path / "a", TeacherFeedback(make_teacher("oracle", 0))).run()
+    with pytest.raises(ConfigError, match="already holds a run"):
+        branch(tmp_path / "a" / "checkpoint", tmp_path / "a")
+    assert branch(tmp_path / "a" / "checkpoint", tmp_path / "b") == 400  # metrics beside it
