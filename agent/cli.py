@@ -274,7 +274,9 @@ def _add_bench_commands(sub) -> None:
     learning.add_argument("--queries-per-round", type=int, help="default: per task")
     learning.add_argument("--round-every-env-steps", type=int, help="default: per task")
     learning.add_argument(
-        "--train-options", default="", help="more `ubp2 train` options, e.g. '--size tiny'"
+        "--train-options",
+        default="",
+        help="more `ubp2 train` options, written with '=': --train-options='--size tiny'",
     )
     learning.add_argument("--results", type=Path, default=Path("benchmarks/results/learning"))
     learning.add_argument("--executor", choices=("local", "ray"), default="local")
