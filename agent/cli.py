@@ -168,6 +168,7 @@ def _train_config(args: argparse.Namespace):
         run=replace(config.run, **run),
         query=replace(config.query, **query),
         planner=replace(config.planner, compile=config.planner.compile and not args.no_compile),
+        optim=replace(config.optim, compile=config.optim.compile and not args.no_compile),
     )
     config = apply_method(config, args.method, frozenset(run) | frozenset(query))
     bonus, planner, query_cfg = config.bonus, config.planner, config.query

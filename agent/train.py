@@ -151,12 +151,12 @@ class Trainer:
                 self.feedback.report(row)
             asked = self._remote and self._ask_and_learn(select=True)
             scheduled = s.env_step >= s.next_checkpoint_env_step or s.env_step >= r.env_steps
+            if s.env_step >= s.next_checkpoint_env_step:  # before saving, so a resumed run
+                s.next_checkpoint_env_step += r.checkpoint_every_env_steps  # does not save again
             if asked or scheduled:
                 self._save_checkpoint()
                 if scheduled and r.keep_checkpoints:
                     self._keep_checkpoint()
-                if s.env_step >= s.next_checkpoint_env_step:
-                    s.next_checkpoint_env_step += r.checkpoint_every_env_steps
         if hasattr(self.feedback, "finish"):
             self._learn_from(self.feedback.finish())
             self._save_checkpoint()

@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/plan_speed.py [--sizes cpu tdmpc2] [--threads 1 2] [--write-docs]
 
 For each size and thread count: median ms of one planning step (`UBP2Agent.plan`) and one joint
-update (`UBP2Agent.update`) on Meta-World-shaped data (39-d observations, 4-d actions). The
+update (`UBP2Agent.update`, compiled as the default runs it, and eager as the baseline measured in
+the same run) on Meta-World-shaped data (39-d observations, 4-d actions). The
 floor is the plan's matrix-multiply FLOPs (counted by torch's FlopCounterMode) divided by the
 throughput of one large matmul in the same precision, measured here; the ratio says how far
 above pure arithmetic the planner runs.
@@ -59,6 +60,18 @@ def filled_agent(config: AgentConfig) -> tuple[UBP2Agent, ReplayBuffer]:
     return agent, buffer
 
 
+def update_ms(config: AgentConfig, repeats: int) -> float:
+    agent, buffer = filled_agent(config)
+    for _ in range(3):  # compiles, if enabled
+        agent.update(buffer)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        agent.update(buffer)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times) * 1000
+
+
 def measure(config: AgentConfig, repeats: int) -> dict[str, float]:
     agent, buffer = filled_agent(config)
     obs = np.random.default_rng(1).normal(size=OBS)
@@ -87,6 +100,9 @@ def measure(config: AgentConfig, repeats: int) -> dict[str, float]:
         "update_ms": statistics.median(update) * 1000,
         "plan_gflop": counter.get_total_flops() / 1e9,
         "first_plan_s": first_plan_s,
+        "eager_update_ms": update_ms(
+            replace(config, optim=replace(config.optim, compile=False)), repeats
+        ),
     }
 
 
@@ -101,9 +117,10 @@ def main() -> None:
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}; "
         f"medians of {args.repeats} steps; Meta-World shapes (obs 39, action 4).",
         "",
-        "| size | threads | precision | plan ms | update ms | plan + update ms | plan GFLOP "
-        "| matmul GFLOP/s | floor ms | plan / floor | first plan s |",
-        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| size | threads | precision | plan ms | update ms | plan + update ms | eager update ms "
+        "| eager / compiled update | plan GFLOP | matmul GFLOP/s | floor ms | plan / floor "
+        "| first plan s |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for threads in args.threads:
         torch.set_num_threads(threads)
@@ -115,7 +132,8 @@ def main() -> None:
             floor_ms = m["plan_gflop"] / peak[precision] * 1000
             row = (
                 f"| {size} | {threads} | {precision} | {m['plan_ms']:.1f} | {m['update_ms']:.1f} | "
-                f"{m['plan_ms'] + m['update_ms']:.1f} | {m['plan_gflop']:.2f} | "
+                f"{m['plan_ms'] + m['update_ms']:.1f} | {m['eager_update_ms']:.1f} | "
+                f"{m['eager_update_ms'] / m['update_ms']:.2f} | {m['plan_gflop']:.2f} | "
                 f"{peak[precision]:.0f} | {floor_ms:.1f} | {m['plan_ms'] / floor_ms:.1f} | "
                 f"{m['first_plan_s']:.1f} |"
             )

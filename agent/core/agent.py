@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from agent.core import queries
 from agent.core.bonus import NO_BONUS, Betas, BonusTuner
 from agent.core.buffer import ReplayBuffer
-from agent.core.config import AgentConfig
+from agent.core.config import AgentConfig, OptimConfig
 from agent.core.planner import OptimisticMPPI
 from agent.core.reward_learning import LabelledPairs, bradley_terry_loss
 from agent.core.world_model import WorldModel
@@ -47,6 +47,97 @@ class RunningScale:
         self.initialised = True
 
 
+def segment_member_returns(
+    model: WorldModel, obs: torch.Tensor, actions: torch.Tensor, detach_latent: bool = False
+) -> torch.Tensor:
+    """Segments obs (M, T, D), actions (M, T, A) -> every reward member's return (K_r, M)."""
+    m, t, _ = obs.shape
+    with torch.no_grad() if detach_latent else contextlib.nullcontext():
+        z = model.encode(obs.reshape(m * t, -1))
+    rewards = model.reward(z, actions.reshape(m * t, -1)).float()  # (K_r, M*T)
+    return rewards.view(-1, m, t).sum(dim=-1)
+
+
+def preference_loss(returns: torch.Tensor, target: torch.Tensor, counts: torch.Tensor):
+    """BT loss of member returns (K_r, 2M): the first M segments against the last M."""
+    m = returns.shape[1] // 2
+    return bradley_terry_loss(returns[:, :m], returns[:, m:], target, counts)
+
+
+def preference_accuracy(returns: torch.Tensor, target: torch.Tensor) -> float:
+    """Share of (member, decided pair) where the member prefers the labelled segment."""
+    m = returns.shape[1] // 2
+    predicted_second = (returns[:, m:] > returns[:, :m]).float()
+    decided = target != 0.5
+    if not decided.any():
+        return 1.0
+    return (predicted_second[:, decided] == target[decided]).float().mean().item()
+
+
+def joint_loss(
+    model: WorldModel,
+    obs: torch.Tensor,
+    actions: torch.Tensor,
+    pick: torch.Tensor,
+    o: OptimConfig,
+    dynamics_members: int,
+    pair_obs: torch.Tensor | None = None,
+    pair_actions: torch.Tensor | None = None,
+    target: torch.Tensor | None = None,
+    counts: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """The world model's joint loss on sequences obs (H+1, B, D), actions (H, B, A): latent
+    consistency of every dynamics member, TD of every Q member on the ensemble-mean predicted
+    reward (target: min of the two target members `pick`), and the BT loss on labelled pairs
+    when given. Returns the total, its parts (3,), the rolled-out latents (H+1, B, L) and the
+    pairs' member returns, both detached. A pure function of tensors, so it can be compiled."""
+    horizon, batch = actions.shape[0], obs.shape[1]
+    with torch.no_grad():
+        next_z = model.encode(obs[1:].reshape(-1, obs.shape[-1])).view(horizon, batch, -1)
+    z0 = model.encode(obs[0])
+    members = z0.expand(dynamics_members, *z0.shape)
+    consistency = torch.zeros(())
+    rolled = [z0]
+    for t in range(horizon):
+        members = model.next(members, actions[t])
+        consistency = consistency + o.consistency_rho**t * F.mse_loss(
+            members.float(), next_z[t].float().expand_as(members)
+        )
+        rolled.append(members.mean(0))
+    zs = torch.stack(rolled)  # (H + 1, B, L)
+    with torch.no_grad():
+        encoded = torch.cat([z0.detach()[None], next_z[:-1]])  # (H, B, L)
+        flat_a = actions.reshape(-1, actions.shape[-1])
+        reward = model.reward(encoded.reshape(-1, encoded.shape[-1]), flat_a).float().mean(0)
+        flat_next = next_z.reshape(-1, next_z.shape[-1])
+        next_q = model.Q(flat_next, model.pi(flat_next)[0], target=True).float()
+        td_target = reward + o.discount * next_q[pick].min(0).values  # (H * B,)
+    q = model.Q(zs[:-1].reshape(-1, zs.shape[-1]), flat_a).float()  # (K_q, H * B)
+    weights = (o.consistency_rho ** torch.arange(horizon, dtype=torch.float32)).repeat_interleave(
+        batch
+    )
+    value_loss = ((q - td_target).square() * weights).mean()
+    total = o.consistency_coef * consistency + o.value_coef * value_loss
+    reward_loss, returns = torch.zeros(()), None
+    if pair_obs is not None:
+        returns = segment_member_returns(model, pair_obs, pair_actions)
+        reward_loss = preference_loss(returns, target, counts)
+        total = total + o.reward_coef * reward_loss
+        returns = returns.detach()
+    parts = torch.stack([consistency, value_loss, reward_loss]).detach().float()
+    return total, parts, zs.detach(), returns
+
+
+def policy_terms(
+    model: WorldModel, z: torch.Tensor, pick: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """For latents z (N, L): log π(a|z) of a fresh policy action and the mean of the Q members
+    `pick` at it, both (N,) in fp32 (the policy loss is formed from them eagerly)."""
+    action, log_prob, _ = model.pi(z)
+    q = model.Q(z, action).float()
+    return log_prob.float(), q[pick].mean(0)
+
+
 class UBP2Agent:
     def __init__(self, obs_dim: int, action_dim: int, config: AgentConfig) -> None:
         self.config = config
@@ -72,6 +163,13 @@ class UBP2Agent:
         self.labels = LabelledPairs(config.model.reward_members, seed + 1)
         self.q_scale = RunningScale()
         self.last_betas = self.tuner.betas()
+        # The update's forward and backward are compiled as two graphs (fixed shapes: one for
+        # each pair-batch size seen, at most 17); about 2x faster on CPU (docs/benchmarks.md).
+        compiled = config.optim.compile
+        self._joint_loss = torch.compile(joint_loss, dynamic=False) if compiled else joint_loss
+        self._policy_terms = (
+            torch.compile(policy_terms, dynamic=False) if compiled else policy_terms
+        )
 
     # --- acting -------------------------------------------------------------------------
     def _sync_plan_model(self) -> None:
@@ -120,92 +218,66 @@ class UBP2Agent:
         self, obs: torch.Tensor, actions: torch.Tensor, detach_latent: bool = False
     ) -> torch.Tensor:
         """Segments obs (M, T, D), actions (M, T, A) -> member returns (K_r, M)."""
-        m, t, _ = obs.shape
-        with torch.no_grad() if detach_latent else contextlib.nullcontext():
-            z = self.model.encode(obs.reshape(m * t, -1))
-        rewards = self.model.reward(z, actions.reshape(m * t, -1)).float()  # (K_r, M*T)
-        return rewards.view(-1, m, t).sum(dim=-1)
+        return segment_member_returns(self.model, obs, actions, detach_latent)
+
+    def _pair_tensors(
+        self, buffer: ReplayBuffer, idx: np.ndarray
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Labelled pairs `idx` as (obs (2M, T, D), actions (2M, T, A), targets (M,), bootstrap
+        counts (K_r, M)); the first M segments are the pairs' first segments."""
+        first, second, targets, counts = self.labels.arrays()
+        starts = np.concatenate([first[idx], second[idx]])
+        obs, actions = buffer.segment_arrays(starts, self.labels.length)
+        return (
+            torch.as_tensor(obs),
+            torch.as_tensor(actions),
+            torch.as_tensor(targets[idx]),
+            torch.as_tensor(counts[:, idx]),
+        )
 
     def _pair_loss(
         self, buffer: ReplayBuffer, idx: np.ndarray, detach_latent: bool
     ) -> tuple[torch.Tensor, float]:
-        first, second, targets, counts = self.labels.arrays()
-        length = self.labels.length
-        starts = np.concatenate([first[idx], second[idx]])
-        obs, actions = buffer.segment_arrays(starts, length)
-        m = len(idx)
-        returns = self._segment_member_returns(
-            torch.as_tensor(obs), torch.as_tensor(actions), detach_latent
-        )
-        target = torch.as_tensor(targets[idx])
-        loss = bradley_terry_loss(
-            returns[:, :m], returns[:, m:], target, torch.as_tensor(counts[:, idx])
-        )
-        predicted_second = (returns[:, m:] > returns[:, :m]).float()
-        decided = target != 0.5
-        accuracy = (
-            (predicted_second[:, decided] == target[decided]).float().mean().item()
-            if decided.any()
-            else 1.0
-        )
-        return loss, accuracy
+        obs, actions, target, counts = self._pair_tensors(buffer, idx)
+        returns = self._segment_member_returns(obs, actions, detach_latent)
+        loss = preference_loss(returns, target, counts)
+        return loss, preference_accuracy(returns.detach(), target)
 
     def update(self, buffer: ReplayBuffer) -> dict[str, float]:
         """One joint update of the world model and one of the policy. Returns detached metrics."""
         c, o = self.config, self.config.optim
         horizon = c.planner.horizon
         obs_np, act_np = buffer.sample_sequences(o.batch_size, horizon, self.rng)
-        obs, actions = torch.as_tensor(obs_np), torch.as_tensor(act_np)
-        model = self.model
+        pairs = ()
+        if len(self.labels):
+            idx = self.rng.integers(len(self.labels), size=min(o.pair_batch, len(self.labels)))
+            pairs = self._pair_tensors(buffer, idx)
+        pick = torch.randperm(c.model.value_members)[:2]  # the two target-Q members of the TD
         with autocast(c.model.bf16):
-            with torch.no_grad():
-                next_z = model.encode(obs[1:].reshape(-1, obs.shape[-1])).view(
-                    horizon, o.batch_size, -1
-                )
-            z0 = model.encode(obs[0])
-            members = z0.expand(c.model.dynamics_members, *z0.shape)
-            consistency = torch.zeros(())
-            rolled = [z0]
-            for t in range(horizon):
-                members = model.next(members, actions[t])
-                consistency = consistency + o.consistency_rho**t * F.mse_loss(
-                    members.float(), next_z[t].float().expand_as(members)
-                )
-                rolled.append(members.mean(0))
-            zs = torch.stack(rolled)  # (H + 1, B, L)
-            with torch.no_grad():
-                encoded = torch.cat([z0.detach()[None], next_z[:-1]])  # (H, B, L)
-                flat_a = actions.reshape(-1, actions.shape[-1])
-                reward = (
-                    model.reward(encoded.reshape(-1, encoded.shape[-1]), flat_a).float().mean(0)
-                )
-                flat_next = next_z.reshape(-1, next_z.shape[-1])
-                next_q = model.Q(flat_next, model.pi(flat_next)[0], target=True).float()
-                pick = torch.randperm(next_q.shape[0])[:2]
-                td_target = reward + o.discount * next_q[pick].min(0).values  # (H * B,)
-            q = model.Q(zs[:-1].reshape(-1, zs.shape[-1]), flat_a).float()  # (K_q, H * B)
-            weights = (
-                o.consistency_rho ** torch.arange(horizon, dtype=torch.float32)
-            ).repeat_interleave(o.batch_size)
-            value_loss = ((q - td_target).square() * weights).mean()
-            total = o.consistency_coef * consistency + o.value_coef * value_loss
-            reward_loss, reward_acc = torch.zeros(()), float("nan")
-            if len(self.labels):
-                idx = self.rng.integers(len(self.labels), size=min(o.pair_batch, len(self.labels)))
-                reward_loss, reward_acc = self._pair_loss(buffer, idx, detach_latent=False)
-                total = total + o.reward_coef * reward_loss
+            total, parts, zs, returns = self._joint_loss(
+                self.model,
+                torch.as_tensor(obs_np),
+                torch.as_tensor(act_np),
+                pick,
+                o,
+                c.model.dynamics_members,
+                *pairs,
+            )
         self.optim.zero_grad(set_to_none=True)
         total.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self._model_params, o.grad_clip)
         self.optim.step()
-        pi_loss, entropy = self._update_policy(zs.detach(), horizon)
-        model.update_targets(o.tau)
+        pi_loss, entropy = self._update_policy(zs, horizon)
+        self.model.update_targets(o.tau)
         self._plan_model_stale = True
+        consistency, value_loss, reward_loss = parts.tolist()
         return {
-            "consistency_loss": consistency.item(),
-            "value_loss": value_loss.item(),
-            "reward_loss": reward_loss.item(),
-            "reward_train_accuracy": reward_acc,
+            "consistency_loss": consistency,
+            "value_loss": value_loss,
+            "reward_loss": reward_loss,
+            "reward_train_accuracy": preference_accuracy(returns, pairs[2])
+            if pairs
+            else float("nan"),
             "pi_loss": pi_loss,
             "pi_entropy": entropy,
             "grad_norm": float(grad_norm),
@@ -213,24 +285,21 @@ class UBP2Agent:
 
     def _update_policy(self, zs: torch.Tensor, horizon: int) -> tuple[float, float]:
         o = self.config.optim
-        flat = zs.reshape(-1, zs.shape[-1])
+        pick = torch.randperm(self.config.model.value_members)[:2]
         with autocast(self.config.model.bf16):
-            action, log_prob, _ = self.model.pi(flat)
-            q = self.model.Q(flat, action).float()
-        pick = torch.randperm(q.shape[0])[:2]
-        q = q[pick].mean(0)
+            log_prob, q = self._policy_terms(self.model, zs.reshape(-1, zs.shape[-1]), pick)
         self.q_scale.update(q)
         weights = (
             o.consistency_rho ** torch.arange(horizon + 1, dtype=torch.float32)
         ).repeat_interleave(zs.shape[1])
-        loss = ((o.entropy_coef * log_prob.float() - q / self.q_scale.value) * weights).mean()
+        loss = ((o.entropy_coef * log_prob - q / self.q_scale.value) * weights).mean()
         self.pi_optim.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.pi_optim.param_groups[0]["params"], o.grad_clip)
         self.pi_optim.step()
         for p in self._model_params:
             p.grad = None  # Q received gradients through the policy loss; they are not used
-        return loss.item(), -log_prob.float().mean().item()
+        return loss.item(), -log_prob.detach().mean().item()
 
     def train_reward(self, buffer: ReplayBuffer) -> dict[str, float]:
         """Fit the reward ensemble to all labels until 97% accuracy or `reward_epochs` passes.

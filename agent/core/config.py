@@ -142,6 +142,9 @@ class OptimConfig:
     """Passes over the labelled pairs after each round of new labels (stops early at 97%)."""
     reward_trains_encoder: bool = True
     """Let those passes update the encoder as well as the reward heads."""
+    compile: bool = True
+    """torch.compile the joint and policy losses of the update, forward and backward (about 2x
+    faster on CPU; a minute or two of compiling at the first updates)."""
 
 
 @dataclass(frozen=True)
@@ -382,7 +385,7 @@ def apply_size(config: AgentConfig, size: str) -> AgentConfig:
             policy_trajectories=8,
             compile=False,
         )
-        optim = replace(config.optim, batch_size=64)
+        optim = replace(config.optim, batch_size=64, compile=False)
         baseline = replace(
             config.baseline,
             hidden_dim=64,

@@ -124,7 +124,7 @@ def test_kept_checkpoints_let_a_new_run_branch_with_other_settings(tmp_path):
     out = tmp_path / "branch"
     assert branch(kept[0], out) == 400
     fixed = replace(config.bonus, mode="fixed", beta_r=0.0, beta_d=0.0, beta_v=0.0)
-    other = replace(config, bonus=fixed, run=replace(config.run, keep_checkpoints=False))
+    other = replace(config, bonus=fixed)
     branched = Trainer(other, out, TeacherFeedback(make_teacher("oracle", 0)), resume=True)
     assert branched.state.env_step == 400
     assert len(branched.agent.labels) == 30  # both rounds (env steps 200 and 400) were answered
@@ -136,7 +136,8 @@ def test_kept_checkpoints_let_a_new_run_branch_with_other_settings(tmp_path):
     assert int(rows[-1]["env_step"]) == 800
     assert all(r["beta_r"] == r["beta_d"] == "0" for r in rows[len(before) :])
     assert _rows(source) == source_rows  # the source run is left as it was
-    assert not (out / "checkpoints").exists()
+    # the branch keeps its own checkpoints on the same schedule, none off it at the resume
+    assert [k.name for k in sorted((out / "checkpoints").iterdir())] == ["env0000800"]
 
 
 def test_branch_refuses_what_is_not_a_checkpoint_or_an_occupied_folder(tmp_path):

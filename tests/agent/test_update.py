@@ -1,0 +1,95 @@
+"""The joint update: its compiled form (the default for real runs) computes what the eager one
+does, and one update trains every part it should."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from agent.core import agent as agent_module
+from agent.core.agent import UBP2Agent
+from agent.core.buffer import ReplayBuffer
+from agent.core.config import AgentConfig, apply_size
+from agent.core.world_model import WorldModel
+from agent.envs.types import EpisodeContext, OracleFeedback, StepResult
+from agent.preferences import Answer, Choice, QueryPair, Segment
+
+OBS, ACT, SNAP = 6, 2, 3
+
+
+def _agent_and_buffer(compile_update: bool) -> tuple[UBP2Agent, ReplayBuffer]:
+    config = apply_size(AgentConfig(), "tiny")
+    config = replace(config, optim=replace(config.optim, compile=compile_update, batch_size=16))
+    rng = np.random.default_rng(0)
+    agent = UBP2Agent(OBS, ACT, config)
+    buffer = ReplayBuffer(600, OBS, ACT, SNAP)
+    for i in range(500):
+        result = StepResult(
+            rng.normal(size=OBS), False, 1, np.zeros(SNAP), OracleFeedback(0.0, False)
+        )
+        buffer.add(
+            rng.normal(size=OBS), rng.uniform(-1, 1, ACT), result, i // 100, EpisodeContext(0, {})
+        )
+    length = config.query.segment_length
+    for j in range(20):
+        pair = QueryPair(j, Segment(j * 7, length), Segment(j * 7 + 3, length))
+        agent.labels.add(pair, Answer(j, Choice.FIRST if j % 3 else Choice.SECOND))
+    return agent, buffer
+
+
+def _gradients(
+    agent: UBP2Agent, loss_fn, buffer: ReplayBuffer
+) -> tuple[torch.Tensor, torch.Tensor]:
+    o = agent.config.optim
+    obs, actions = buffer.sample_sequences(
+        o.batch_size, agent.config.planner.horizon, np.random.default_rng(1)
+    )
+    pairs = agent._pair_tensors(buffer, np.arange(16))
+    agent.model.zero_grad(set_to_none=True)
+    total, parts, _, _ = loss_fn(
+        agent.model,
+        torch.as_tensor(obs),
+        torch.as_tensor(actions),
+        torch.tensor([0, 2]),
+        o,
+        3,
+        *pairs,
+    )
+    total.backward()
+    grads = torch.cat([p.grad.flatten() for p in agent._model_params if p.grad is not None])
+    return parts, grads
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_compiled_joint_loss_gives_the_eager_losses_and_gradients(monkeypatch):
+    pi = WorldModel.pi  # the policy's sampling noise differs between eager and compiled code
+    monkeypatch.setattr(WorldModel, "pi", lambda self, z, deterministic=False: pi(self, z, True))
+    eager, buffer = _agent_and_buffer(compile_update=False)
+    compiled, same_buffer = _agent_and_buffer(compile_update=True)  # same seed: same weights
+    assert eager._joint_loss is agent_module.joint_loss
+    assert compiled._joint_loss is not agent_module.joint_loss
+    eager_parts, eager_grads = _gradients(eager, eager._joint_loss, buffer)
+    parts, grads = _gradients(compiled, compiled._joint_loss, same_buffer)
+    assert torch.allclose(parts, eager_parts, rtol=1e-4, atol=1e-6)
+    assert eager_grads.abs().max() > 0
+    scale = eager_grads.abs().max().item()
+    assert torch.allclose(grads, eager_grads, rtol=1e-3, atol=1e-5 * scale)
+
+
+def test_an_update_moves_the_encoder_dynamics_reward_value_and_policy():
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    model = agent.model
+    parts = {
+        "encoder": model._encoder, "dynamics": model._dynamics, "reward": model._reward,
+        "value": model._q, "policy": model._pi,
+    }  # fmt: skip
+    before = {k: [p.detach().clone() for p in m.parameters()] for k, m in parts.items()}
+    metrics = agent.update(buffer)
+    for name, module in parts.items():
+        moved = any(
+            not torch.equal(a, b) for a, b in zip(before[name], module.parameters(), strict=True)
+        )
+        assert moved, f"{name} did not change"
+    assert all(np.isfinite(metrics[k]) for k in ("consistency_loss", "value_loss", "reward_loss"))
+    assert metrics["reward_loss"] > 0 and 0 <= metrics["reward_train_accuracy"] <= 1
