@@ -164,7 +164,7 @@ class UBP2Agent:
         self.q_scale = RunningScale()
         self.last_betas = self.tuner.betas()
         # The update's forward and backward are compiled as two graphs (fixed shapes: one for
-        # each pair-batch size seen, at most 17); about 2x faster on CPU (docs/benchmarks.md).
+        # each pair-batch size seen, at most 17); 1.15-1.4x faster on CPU (docs/benchmarks.md).
         compiled = config.optim.compile
         self._joint_loss = torch.compile(joint_loss, dynamic=False) if compiled else joint_loss
         self._policy_terms = (

@@ -143,8 +143,8 @@ class OptimConfig:
     reward_trains_encoder: bool = True
     """Let those passes update the encoder as well as the reward heads."""
     compile: bool = True
-    """torch.compile the joint and policy losses of the update, forward and backward (about 2x
-    faster on CPU; a minute or two of compiling at the first updates)."""
+    """torch.compile the joint and policy losses of the update, forward and backward (1.15-1.4x
+    faster on CPU, benchmarks/plan_speed.py; about a minute of compiling at the first updates)."""
 
 
 @dataclass(frozen=True)
