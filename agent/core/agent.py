@@ -214,12 +214,6 @@ class UBP2Agent:
         self.planner.reset()
 
     # --- learning -----------------------------------------------------------------------
-    def _segment_member_returns(
-        self, obs: torch.Tensor, actions: torch.Tensor, detach_latent: bool = False
-    ) -> torch.Tensor:
-        """Segments obs (M, T, D), actions (M, T, A) -> member returns (K_r, M)."""
-        return segment_member_returns(self.model, obs, actions, detach_latent)
-
     def _pair_tensors(
         self, buffer: ReplayBuffer, idx: np.ndarray
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -239,7 +233,7 @@ class UBP2Agent:
         self, buffer: ReplayBuffer, idx: np.ndarray, detach_latent: bool
     ) -> tuple[torch.Tensor, float]:
         obs, actions, target, counts = self._pair_tensors(buffer, idx)
-        returns = self._segment_member_returns(obs, actions, detach_latent)
+        returns = segment_member_returns(self.model, obs, actions, detach_latent)
         loss = preference_loss(returns, target, counts)
         return loss, preference_accuracy(returns.detach(), target)
 
@@ -345,7 +339,9 @@ class UBP2Agent:
             obs, actions = buffer.segment_arrays(starts[begin : begin + 512], length)
             with autocast(self.config.model.bf16):
                 out.append(
-                    self._segment_member_returns(torch.as_tensor(obs), torch.as_tensor(actions))
+                    segment_member_returns(
+                        self.model, torch.as_tensor(obs), torch.as_tensor(actions)
+                    )
                 )
         return torch.cat(out, dim=1) if out else torch.zeros(self.config.model.reward_members, 0)
 
