@@ -34,7 +34,7 @@ def _add_render_options(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_train_options(parser: argparse.ArgumentParser) -> None:
-    from agent.core.config import METHOD_PRESETS, QUERY_METHODS, SIZE_PRESETS
+    from agent.core.config import METHOD_PRESETS, QUERY_METHODS, SIZE_PRESETS, VALUE_TARGETS
 
     parser.add_argument("--task", default="door-close-v3")
     parser.add_argument("--method", default="ubp2", help=f"one of: {', '.join(METHOD_PRESETS)}")
@@ -73,6 +73,11 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         help="keep auto-tuned β from fading with the preference budget left",
     )
     ablations.add_argument("--horizon", type=int, help="planning horizon in agent steps")
+    ablations.add_argument(
+        "--value-targets",
+        choices=VALUE_TARGETS,
+        help="TD targets of the Q members: one shared (default) or one per reward member",
+    )
     parser.add_argument("--no-compile", action="store_true", help="do not torch.compile")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -190,7 +195,10 @@ def _train_config(args: argparse.Namespace):
         query_cfg = replace(query_cfg, method=args.queries)
     if args.horizon is not None:
         planner = replace(planner, horizon=args.horizon)
-    return replace(config, bonus=bonus, planner=planner, query=query_cfg).validate()
+    optim = config.optim
+    if args.value_targets is not None:
+        optim = replace(optim, value_targets=args.value_targets)
+    return replace(config, bonus=bonus, planner=planner, query=query_cfg, optim=optim).validate()
 
 
 def _cmd_train(args: argparse.Namespace) -> int:

@@ -88,7 +88,8 @@ def joint_loss(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """The world model's joint loss on sequences obs (H+1, B, D), actions (H, B, A): latent
     consistency of every dynamics member, TD of every Q member on the ensemble-mean predicted
-    reward (target: min of the two target members `pick`), and the BT loss on labelled pairs
+    reward (target: min of the two target members `pick`; plus each member's offset with
+    `value_targets="per_member"`), and the BT loss on labelled pairs
     when given. Returns the total, its parts (3,), the rolled-out latents (H+1, B, L) and the
     pairs' member returns, both detached. A pure function of tensors, so it can be compiled."""
     horizon, batch = actions.shape[0], obs.shape[1]
@@ -108,10 +109,13 @@ def joint_loss(
     with torch.no_grad():
         encoded = torch.cat([z0.detach()[None], next_z[:-1]])  # (H, B, L)
         flat_a = actions.reshape(-1, actions.shape[-1])
-        reward = model.reward(encoded.reshape(-1, encoded.shape[-1]), flat_a).float().mean(0)
+        member_rewards = model.reward(encoded.reshape(-1, encoded.shape[-1]), flat_a).float()
+        reward = member_rewards.mean(0)
         flat_next = next_z.reshape(-1, next_z.shape[-1])
         next_q = model.Q(flat_next, model.pi(flat_next)[0], target=True).float()
         td_target = reward + o.discount * next_q[pick].min(0).values  # (H * B,)
+        if o.value_targets == "per_member":  # (K_q, H * B); mean over members unchanged
+            td_target = td_target + member_value_offsets(member_rewards, next_q, o.discount)
     q = model.Q(zs[:-1].reshape(-1, zs.shape[-1]), flat_a).float()  # (K_q, H * B)
     weights = (o.consistency_rho ** torch.arange(horizon, dtype=torch.float32)).repeat_interleave(
         batch
@@ -126,6 +130,19 @@ def joint_loss(
         returns = returns.detach()
     parts = torch.stack([consistency, value_loss, reward_loss]).detach().float()
     return total, parts, zs.detach(), returns
+
+
+def member_value_offsets(
+    member_rewards: torch.Tensor, next_q: torch.Tensor, discount: float
+) -> torch.Tensor:
+    """Per-member TD target offsets (K_q, N) from rewards (K_r, N) and target values (K_q, N):
+    Q member k takes reward member k mod K_r's deviation from the mean of the members so
+    chosen, plus γ times its own target's deviation from the target mean. Each sums to zero
+    over Q members, so the mean target is the shared one, while a member's value accumulates
+    Σ γᵗ of its reward member's deviation along the data: the members disagree about the long
+    run where the reward members do."""
+    chosen = member_rewards[torch.arange(next_q.shape[0]) % member_rewards.shape[0]]
+    return (chosen - chosen.mean(0)) + discount * (next_q - next_q.mean(0))
 
 
 def policy_terms(

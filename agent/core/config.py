@@ -15,6 +15,7 @@ from agent.errors import ConfigError, unknown_choice
 
 QueryMethod = Literal["optimistic", "uniform", "disagreement", "entropy"]
 QUERY_METHODS: tuple[str, ...] = ("optimistic", "uniform", "disagreement", "entropy")
+VALUE_TARGETS: tuple[str, ...] = ("shared", "per_member")
 
 
 @dataclass(frozen=True)
@@ -142,6 +143,12 @@ class OptimConfig:
     """Passes over the labelled pairs after each round of new labels (stops early at 97%)."""
     reward_trains_encoder: bool = True
     """Let those passes update the encoder as well as the reward heads."""
+    value_targets: Literal["shared", "per_member"] = "shared"
+    """'shared': every Q member regresses on one TD target from the ensemble-mean reward
+    (TD-MPC2). 'per_member': member k's target adds reward member k's deviation from the
+    ensemble mean and its own target's deviation from the target mean, so the members' mean
+    target is unchanged while their spread carries the reward members' disagreement over the
+    long run (docs/algorithm.md)."""
     compile: bool = True
     """torch.compile the joint and policy losses of the update, forward and backward (1.15-1.4x
     faster on CPU, benchmarks/plan_speed.py; about a minute of compiling at the first updates)."""
@@ -253,6 +260,8 @@ class AgentConfig:
     def validate(self) -> AgentConfig:
         if self.query.method not in QUERY_METHODS:
             raise unknown_choice("query method", self.query.method, QUERY_METHODS)
+        if self.optim.value_targets not in VALUE_TARGETS:
+            raise unknown_choice("value targets", self.optim.value_targets, VALUE_TARGETS)
         if self.planner.elites > self.planner.samples + self.planner.policy_trajectories:
             raise ConfigError("planner elites must not exceed samples + policy trajectories")
         if self.query.budget < 0:

@@ -93,3 +93,37 @@ def test_an_update_moves_the_encoder_dynamics_reward_value_and_policy():
         assert moved, f"{name} did not change"
     assert all(np.isfinite(metrics[k]) for k in ("consistency_loss", "value_loss", "reward_loss"))
     assert metrics["reward_loss"] > 0 and 0 <= metrics["reward_train_accuracy"] <= 1
+
+
+def test_per_member_value_offsets_keep_the_mean_target_and_carry_each_reward_member():
+    rewards = torch.tensor([[1.0, 0.0], [3.0, 0.0]])  # K_r = 2 members, 2 transitions
+    next_q = torch.tensor([[10.0, 1.0], [12.0, 1.0], [14.0, 4.0]])  # K_q = 3 target members
+    offsets = agent_module.member_value_offsets(rewards, next_q, discount=0.5)
+    # Q members 0, 1, 2 take reward members 0, 1, 0: rewards 1, 3, 1 (mean 5/3) and 0, 0, 0.
+    expected = torch.tensor(
+        [[1 - 5 / 3 + 0.5 * (10 - 12), 0.5 * (1 - 2)],
+         [3 - 5 / 3 + 0.5 * (12 - 12), 0.5 * (1 - 2)],
+         [1 - 5 / 3 + 0.5 * (14 - 12), 0.5 * (4 - 2)]]
+    )  # fmt: skip
+    assert torch.allclose(offsets, expected)
+    assert torch.allclose(offsets.sum(0), torch.zeros(2), atol=1e-6)
+
+
+def _value_spread_after_updates(value_targets: str) -> float:
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    o = agent.config.optim
+    agent.config = replace(agent.config, optim=replace(o, value_targets=value_targets))
+    torch.manual_seed(0)
+    for _ in range(150):
+        agent.update(buffer)
+    obs, actions = buffer.sample_sequences(64, 1, np.random.default_rng(2))
+    with torch.no_grad():
+        z = agent.model.encode(torch.as_tensor(obs[0]))
+        q = agent.model.Q(z, torch.as_tensor(actions[0]))
+    return q.std(0).mean().item()
+
+
+def test_per_member_targets_make_the_value_members_disagree_where_reward_members_do():
+    shared = _value_spread_after_updates("shared")
+    per_member = _value_spread_after_updates("per_member")
+    assert per_member > 2 * shared, (per_member, shared)
