@@ -5,7 +5,8 @@ run's task. Every `--every` agent steps it prints the hand position (observation
 first object's position (4:7), the goal (36:39), the true return so far and the
 ensemble-mean learned reward of the state and π's action. For Meta-World tasks only; used in
 `docs/benchmarks.md` to tell a policy that does the task from one that parks where the learned
-reward saturates.
+reward saturates. With `--plan` it acts as a planning-phase training episode does instead:
+the optimistic planner with the checkpoint's tuned β and exploration noise.
 
     .venv/bin/python benchmarks/policy_rollout.py \\
         benchmarks/results/learning/door-close-v3/ubp2/seed1
@@ -32,6 +33,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=2)
     parser.add_argument("--every", type=int, default=50, help="agent steps between lines")
     parser.add_argument("--goal-seed", type=int, default=777)
+    parser.add_argument(
+        "--plan", action="store_true", help="act with the optimistic planner, not with π"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     config = AgentConfig.from_dict(json.loads((args.run / "config.json").read_text()))
@@ -42,6 +46,7 @@ def main() -> None:
     model = agent.model
     for episode in range(args.episodes):
         obs, step, total, success = env.reset(), 0, 0.0, False
+        agent.start_episode()
         while True:
             if step % args.every == 0:
                 with torch.no_grad():
@@ -51,8 +56,10 @@ def main() -> None:
                     f"episode {episode} step {step:3d}  hand {np.round(obs[:3], 3)}  "
                     f"object {np.round(obs[4:7], 3)}  goal {np.round(obs[36:39], 3)}  "
                     f"true return {total:7.1f}  learned reward {reward.item():.3f}"
+                    + (f"  β {agent.betas}" if args.plan else "")
                 )
-            result = env.step(agent.policy_action(obs, explore=False))
+            action = agent.plan(obs) if args.plan else agent.policy_action(obs, explore=False)
+            result = env.step(action)
             obs, step = result.obs, step + 1
             total += result.oracle.true_reward
             success = success or result.oracle.success
