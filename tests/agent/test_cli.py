@@ -117,6 +117,9 @@ def test_ablation_switches_reach_the_bonus_config():
     assert not bonus("--no-budget-anneal").anneal_with_budget
     assert not bonus("--no-dynamics-bonus").use_dynamics_bonus
     assert bonus("--bonus-strength", "0.2").strength_v == 0.2
+    args = build_parser().parse_args(["train", "--value-targets", "per_member"])
+    assert _train_config(args).optim.value_targets == "per_member"
+    assert _train_config(build_parser().parse_args(["train"])).optim.value_targets == "shared"
 
 
 def test_train_branches_from_a_kept_checkpoint_and_refuses_one_that_does_not_fit(tmp_path, capsys):
