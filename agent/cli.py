@@ -74,6 +74,11 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
     )
     ablations.add_argument("--horizon", type=int, help="planning horizon in agent steps")
     ablations.add_argument(
+        "--reward-logit-penalty",
+        type=float,
+        help="λ on the mean square of the reward members' pre-tanh outputs (default 0)",
+    )
+    ablations.add_argument(
         "--value-targets",
         choices=VALUE_TARGETS,
         help="TD targets of the Q members: one shared (default) or one per reward member",
@@ -198,6 +203,10 @@ def _train_config(args: argparse.Namespace):
     optim = config.optim
     if args.value_targets is not None:
         optim = replace(optim, value_targets=args.value_targets)
+    if args.reward_logit_penalty is not None:
+        if args.reward_logit_penalty < 0:
+            raise ConfigError("--reward-logit-penalty must be >= 0")
+        optim = replace(optim, reward_logit_penalty=args.reward_logit_penalty)
     return replace(config, bonus=bonus, planner=planner, query=query_cfg, optim=optim).validate()
 
 

@@ -47,15 +47,43 @@ class RunningScale:
         self.initialised = True
 
 
+def segment_member_logits(
+    model: WorldModel, obs: torch.Tensor, actions: torch.Tensor, detach_latent: bool = False
+) -> torch.Tensor:
+    """Segments obs (M, T, D), actions (M, T, A) -> every reward member's pre-tanh output
+    at every step (K_r, M, T)."""
+    m, t, _ = obs.shape
+    with torch.no_grad() if detach_latent else contextlib.nullcontext():
+        z = model.encode(obs.reshape(m * t, -1))
+    return model.reward_logits(z, actions.reshape(m * t, -1)).float().view(-1, m, t)
+
+
 def segment_member_returns(
     model: WorldModel, obs: torch.Tensor, actions: torch.Tensor, detach_latent: bool = False
 ) -> torch.Tensor:
     """Segments obs (M, T, D), actions (M, T, A) -> every reward member's return (K_r, M)."""
-    m, t, _ = obs.shape
-    with torch.no_grad() if detach_latent else contextlib.nullcontext():
-        z = model.encode(obs.reshape(m * t, -1))
-    rewards = model.reward(z, actions.reshape(m * t, -1)).float()  # (K_r, M*T)
-    return rewards.view(-1, m, t).sum(dim=-1)
+    return torch.tanh(segment_member_logits(model, obs, actions, detach_latent)).sum(dim=-1)
+
+
+def labelled_pair_loss(
+    model: WorldModel,
+    obs: torch.Tensor,
+    actions: torch.Tensor,
+    target: torch.Tensor,
+    counts: torch.Tensor,
+    logit_penalty: float,
+    detach_latent: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The reward members' loss on labelled pairs (obs (2M, T, D): first segments, then
+    second): Bradley–Terry plus `logit_penalty` × the mean square of the pre-tanh outputs on
+    the pairs' steps, both summed over members. Returns the loss and the member returns
+    (K_r, 2M)."""
+    logits = segment_member_logits(model, obs, actions, detach_latent)
+    returns = torch.tanh(logits).sum(dim=-1)
+    loss = preference_loss(returns, target, counts)
+    if logit_penalty > 0:
+        loss = loss + logit_penalty * logits.square().mean(dim=(1, 2)).sum()
+    return loss, returns
 
 
 def preference_loss(returns: torch.Tensor, target: torch.Tensor, counts: torch.Tensor):
@@ -124,8 +152,9 @@ def joint_loss(
     total = o.consistency_coef * consistency + o.value_coef * value_loss
     reward_loss, returns = torch.zeros(()), None
     if pair_obs is not None:
-        returns = segment_member_returns(model, pair_obs, pair_actions)
-        reward_loss = preference_loss(returns, target, counts)
+        reward_loss, returns = labelled_pair_loss(
+            model, pair_obs, pair_actions, target, counts, o.reward_logit_penalty
+        )
         total = total + o.reward_coef * reward_loss
         returns = returns.detach()
     parts = torch.stack([consistency, value_loss, reward_loss]).detach().float()
@@ -250,8 +279,15 @@ class UBP2Agent:
         self, buffer: ReplayBuffer, idx: np.ndarray, detach_latent: bool
     ) -> tuple[torch.Tensor, float]:
         obs, actions, target, counts = self._pair_tensors(buffer, idx)
-        returns = segment_member_returns(self.model, obs, actions, detach_latent)
-        loss = preference_loss(returns, target, counts)
+        loss, returns = labelled_pair_loss(
+            self.model,
+            obs,
+            actions,
+            target,
+            counts,
+            self.config.optim.reward_logit_penalty,
+            detach_latent,
+        )
         return loss, preference_accuracy(returns.detach(), target)
 
     def update(self, buffer: ReplayBuffer) -> dict[str, float]:

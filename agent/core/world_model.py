@@ -50,9 +50,13 @@ class WorldModel(nn.Module):
             a = a.expand(z.shape[0], *a.shape)
         return self._simnorm(self._dynamics(torch.cat([z, a], dim=-1)))
 
+    def reward_logits(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """Every reward member's pre-tanh output. z (B, L), a (B, A) -> (K_r, B)."""
+        return self._reward(torch.cat([z, a], dim=-1)).squeeze(-1)
+
     def reward(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         """Every reward member's prediction in [-1, 1]. z (B, L), a (B, A) -> (K_r, B)."""
-        return torch.tanh(self._reward(torch.cat([z, a], dim=-1)).squeeze(-1))
+        return torch.tanh(self.reward_logits(z, a))
 
     def Q(self, z: torch.Tensor, a: torch.Tensor, target: bool = False) -> torch.Tensor:
         """Every value member. z (B, L), a (B, A) -> (K_q, B)."""
