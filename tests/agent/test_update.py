@@ -127,3 +127,29 @@ def test_per_member_targets_make_the_value_members_disagree_where_reward_members
     shared = _value_spread_after_updates("shared")
     per_member = _value_spread_after_updates("per_member")
     assert per_member > 2 * shared, (per_member, shared)
+
+
+def _labelled_logits_after_fitting(penalty: float) -> tuple[float, float]:
+    """Fit the reward members to the fixture's labels alone; (largest |pre-tanh output| on the
+    labelled steps, training accuracy)."""
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    obs, actions, target, counts = agent._pair_tensors(buffer, np.arange(len(agent.labels)))
+    optim = torch.optim.Adam(agent.model.parameters(), lr=3e-3)
+    for _ in range(300):
+        loss, _ = agent_module.labelled_pair_loss(
+            agent.model, obs, actions, target, counts, penalty
+        )
+        optim.zero_grad()
+        loss.backward()
+        optim.step()
+    with torch.no_grad():
+        logits = agent_module.segment_member_logits(agent.model, obs, actions)
+        returns = torch.tanh(logits).sum(-1)
+    return logits.abs().max().item(), agent_module.preference_accuracy(returns, target)
+
+
+def test_the_logit_penalty_keeps_the_reward_members_off_the_tanh_ceiling():
+    free_logit, free_accuracy = _labelled_logits_after_fitting(0.0)
+    held_logit, held_accuracy = _labelled_logits_after_fitting(0.1)
+    assert free_accuracy > 0.9 and held_accuracy > 0.9  # both still fit the labels...
+    assert free_logit > 3.0 > held_logit  # ...but only the penalised members stay unsaturated
