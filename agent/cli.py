@@ -204,8 +204,6 @@ def _train_config(args: argparse.Namespace):
     if args.value_targets is not None:
         optim = replace(optim, value_targets=args.value_targets)
     if args.reward_logit_penalty is not None:
-        if args.reward_logit_penalty < 0:
-            raise ConfigError("--reward-logit-penalty must be >= 0")
         optim = replace(optim, reward_logit_penalty=args.reward_logit_penalty)
     return replace(config, bonus=bonus, planner=planner, query=query_cfg, optim=optim).validate()
 

@@ -269,6 +269,8 @@ class AgentConfig:
             raise unknown_choice("value targets", self.optim.value_targets, VALUE_TARGETS)
         if self.planner.elites > self.planner.samples + self.planner.policy_trajectories:
             raise ConfigError("planner elites must not exceed samples + policy trajectories")
+        if self.optim.reward_logit_penalty < 0:
+            raise ConfigError("the reward logit penalty must be >= 0")
         if self.query.budget < 0:
             raise ConfigError("budget must be >= 0")
         return self

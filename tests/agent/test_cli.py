@@ -5,6 +5,7 @@ from pathlib import Path
 import pytest
 
 from agent.cli import main
+from agent.errors import ConfigError
 
 
 def _ubp2(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -120,6 +121,10 @@ def test_ablation_switches_reach_the_bonus_config():
     args = build_parser().parse_args(["train", "--value-targets", "per_member"])
     assert _train_config(args).optim.value_targets == "per_member"
     assert _train_config(build_parser().parse_args(["train"])).optim.value_targets == "shared"
+    args = build_parser().parse_args(["train", "--reward-logit-penalty", "0.1"])
+    assert _train_config(args).optim.reward_logit_penalty == 0.1
+    with pytest.raises(ConfigError, match="logit penalty"):
+        _train_config(build_parser().parse_args(["train", "--reward-logit-penalty", "-1"]))
 
 
 def test_train_branches_from_a_kept_checkpoint_and_refuses_one_that_does_not_fit(tmp_path, capsys):
