@@ -76,7 +76,7 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
     ablations.add_argument(
         "--reward-logit-penalty",
         type=float,
-        help="λ on the mean square of the reward members' pre-tanh outputs (default 0)",
+        help="λ on the mean square of the reward members' pre-tanh outputs (default 0.1)",
     )
     ablations.add_argument(
         "--value-targets",

@@ -139,11 +139,12 @@ class OptimConfig:
     grad_clip: float = 20.0
     pair_batch: int = 16
     """Labelled pairs per joint update (each is 2 × segment_length states)."""
-    reward_logit_penalty: float = 0.0
+    reward_logit_penalty: float = 0.1
     """λ: weight of the mean square of the reward members' pre-tanh outputs on the labelled
     pairs' steps, added to the Bradley–Terry loss. BT on separable labels keeps growing the
     outputs, so without it the members saturate at the tanh ceiling wherever the best labelled
-    segments are, can no longer rank those states and agree there (docs/algorithm.md)."""
+    segments are, can no longer rank those states and agree there (docs/algorithm.md,
+    measured in docs/benchmarks.md). 0 turns it off (the default before session 6)."""
     reward_epochs: int = 100
     """Passes over the labelled pairs after each round of new labels (stops early at 97%)."""
     reward_trains_encoder: bool = True

@@ -121,8 +121,9 @@ def test_ablation_switches_reach_the_bonus_config():
     args = build_parser().parse_args(["train", "--value-targets", "per_member"])
     assert _train_config(args).optim.value_targets == "per_member"
     assert _train_config(build_parser().parse_args(["train"])).optim.value_targets == "shared"
-    args = build_parser().parse_args(["train", "--reward-logit-penalty", "0.1"])
-    assert _train_config(args).optim.reward_logit_penalty == 0.1
+    assert _train_config(build_parser().parse_args(["train"])).optim.reward_logit_penalty == 0.1
+    args = build_parser().parse_args(["train", "--reward-logit-penalty", "0"])
+    assert _train_config(args).optim.reward_logit_penalty == 0.0
     with pytest.raises(ConfigError, match="logit penalty"):
         _train_config(build_parser().parse_args(["train", "--reward-logit-penalty", "-1"]))
 
