@@ -16,12 +16,14 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import astuple
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from agent.core.agent import UBP2Agent
+from agent.core.bonus import Betas
 from agent.core.config import AgentConfig
 from agent.envs import make_env
 
@@ -36,6 +38,12 @@ def main() -> None:
     parser.add_argument(
         "--plan", action="store_true", help="act with the optimistic planner, not with π"
     )
+    parser.add_argument(
+        "--beta-scale",
+        type=float,
+        default=1.0,
+        help="with --plan: multiply the tuned β by this (0 plans as MBP does, noise kept)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     config = AgentConfig.from_dict(json.loads((args.run / "config.json").read_text()))
@@ -44,6 +52,9 @@ def main() -> None:
     folder = args.checkpoint or args.run / "checkpoint"
     agent.load_state_dict(torch.load(folder / "agent.pt", weights_only=False))
     model = agent.model
+    if args.beta_scale != 1.0:
+        tuned = agent.tuner.betas
+        agent.tuner.betas = lambda: Betas(*(args.beta_scale * b for b in astuple(tuned())))
     for episode in range(args.episodes):
         obs, step, total, success = env.reset(), 0, 0.0, False
         agent.start_episode()
