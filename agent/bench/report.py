@@ -67,6 +67,15 @@ class Results:
         )
 
 
+def _accuracy_at_switch(run: Run) -> float | None:
+    """The reward accuracy first measured at or after the budget switch: what the frozen
+    reward ensemble knew when the last label came in."""
+    if run.switch_env_step is None:
+        return None
+    after = [step for step in run.accuracy if step >= run.switch_env_step]
+    return run.accuracy[min(after)] if after else None
+
+
 def _method_key(label: str) -> tuple[int, str]:
     base = label.split("@")[0]
     return (ORDER.index(base) if base in ORDER else len(ORDER), label)
@@ -154,19 +163,23 @@ def build(results: Path, plot: Path | None, reps: int = 2000) -> str:
         f"({reps} replications); with 3 seeds the IQM of one task is the mean. "
         f"'Seeds ≥ {TARGET}': runs whose evaluation success reached {TARGET} at some evaluation "
         f"up to {FIXED_STEPS[-1]:,} env steps. 'Training episodes won while planning': fraction "
-        "of the training episodes before the budget switch that succeeded.",
+        "of the training episodes before the budget switch that succeeded. 'Reward accuracy': "
+        "agreement of the reward ensemble with the oracle on held-out pairs from the replay "
+        "buffer, at the first measurement after the budget was spent and at the run's end.",
         "",
         "| task | method | seeds | env steps | success @ 20k | @ 50k | @ 100k "
         f"| seeds ≥ {TARGET} by {FIXED_STEPS[-1] // 1000}k "
         "| training episodes won while planning "
-        "| reward accuracy (last) | budget spent at | wall h / 10k env steps |",
-        "|---|---|---:|---:|---|---|---|---:|---:|---:|---:|---:|",
+        "| reward accuracy at budget switch | reward accuracy (last) | budget spent at "
+        "| wall h / 10k env steps |",
+        "|---|---|---:|---:|---|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for task in tasks:
         for label in data.labels(task):
             runs = data.select(task, label)
             c = per_task[task][label]
             acc = [r.accuracy[max(r.accuracy)] for r in runs if r.accuracy]
+            at_switch = [a for a in map(_accuracy_at_switch, runs) if a is not None]
             switch = [r.switch_env_step for r in runs if r.switch_env_step]
             wall = [r.wall_s / r.env_steps * 10_000 / 3600 for r in runs if r.env_steps]
             cells = [task, label, str(len(runs)), f"{min(r.env_steps for r in runs):,}"]
@@ -178,6 +191,7 @@ def build(results: Path, plot: Path | None, reps: int = 2000) -> str:
             cells.append(f"{reached}/{len(runs)}")
             planned = [r.plan_success for r in runs if r.plan_success is not None]
             cells.append(f"{np.mean(planned):.2f}" if planned else "–")
+            cells.append(f"{np.mean(at_switch):.3f}" if at_switch else "–")
             cells.append(f"{np.mean(acc):.3f}" if acc else "–")
             cells.append(f"{np.mean(switch):,.0f}" if switch else "–")
             cells.append(f"{np.mean(wall):.2f}" if wall else "–")

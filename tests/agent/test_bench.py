@@ -105,7 +105,7 @@ def _fake_run(
                 {
                     "env_step": i * 10_000,
                     "eval_success": success,
-                    "reward_accuracy": 0.9,
+                    "reward_accuracy": round(0.9 - 0.01 * i, 2),
                     "wall_s": i * 360.0,
                 }
             )
@@ -130,6 +130,8 @@ def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
     # 3 seeds at 100k: 1, 1, 0 -> IQM (= mean for 3) 0.67; wall 360 s per 10k = 0.10 h.
     assert "| 0.67 [0.00, 1.00] |" in row and row.endswith("| 0.10 |")
     assert "| 3 | 100,000 |" in row and "| 40,000 |" in row
+    # accuracy 0.9 - 0.01 i at 10k i: 0.86 at the switch (40k), 0.80 at the end (100k)
+    assert "| 0.860 | 0.800 | 40,000 |" in row
     # two of three seeds reached 0.8; a quarter of the planning-phase episodes succeeded
     # (the policy-phase episode does not count)
     assert "| 2/3 | 0.25 |" in row
