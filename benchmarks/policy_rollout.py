@@ -6,7 +6,8 @@ first object's position (4:7), the goal (36:39), the true return so far and the
 ensemble-mean learned reward of the state and π's action. For Meta-World tasks only; used in
 `docs/benchmarks.md` to tell a policy that does the task from one that parks where the learned
 reward saturates. With `--plan` it acts as a planning-phase training episode does instead:
-the optimistic planner with the checkpoint's tuned β and exploration noise.
+the optimistic planner with the checkpoint's tuned β and exploration noise; `--beta-scale 0`
+plans the same way with every β = 0 (does the bonus or the learned reward lead it there?).
 
     .venv/bin/python benchmarks/policy_rollout.py \\
         benchmarks/results/learning/door-close-v3/ubp2/seed1
