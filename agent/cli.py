@@ -317,7 +317,27 @@ def _add_bench_commands(sub) -> None:
         const=Path("docs/benchmarks.md"),
         help="replace the learning section of this file (default docs/benchmarks.md)",
     )
+    report.add_argument(
+        "--reevaluated",
+        type=Path,
+        default=Path("benchmarks/results/reevaluate"),
+        help="add the table of `bench reevaluate`'s figures from this folder, if it exists",
+    )
     report.set_defaults(run=_cmd_bench_report)
+    again = kinds.add_parser(
+        "reevaluate",
+        help="re-play kept checkpoints with more evaluation episodes on shared goals",
+    )
+    again.add_argument("--tasks", nargs="+", default=["door-close-v3"])
+    again.add_argument("--methods", nargs="+", default=["ubp2", "mbp"], help="or METHOD@TEACHER")
+    again.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    again.add_argument("--episodes", type=int, default=20, help="per checkpoint")
+    again.add_argument("--from-step", type=int, default=0, help="skip earlier checkpoints")
+    again.add_argument("--goal-seed", type=int, default=50_000, help="of the shared goals")
+    again.add_argument("--threads", type=int, default=1, help="torch threads")
+    again.add_argument("--results", type=Path, default=Path("benchmarks/results/learning"))
+    again.add_argument("--out", type=Path, default=Path("benchmarks/results/reevaluate"))
+    again.set_defaults(run=_cmd_bench_reevaluate)
 
 
 def _cmd_bench_learning(args: argparse.Namespace) -> int:
@@ -374,7 +394,7 @@ def _cmd_bench_report(args: argparse.Namespace) -> int:
     from agent.bench.report import build, write_docs_section
 
     try:
-        text = build(args.results, args.plot, args.reps)
+        text = build(args.results, args.plot, args.reps, args.reevaluated)
     except FileNotFoundError as exc:
         raise ConfigError(str(exc)) from exc
     print(text)
@@ -384,6 +404,33 @@ def _cmd_bench_report(args: argparse.Namespace) -> int:
             "then `ubp2 bench report --write-docs`."
         )
         write_docs_section(args.write_docs, command, text)
+    return 0
+
+
+def _cmd_bench_reevaluate(args: argparse.Namespace) -> int:
+    import torch
+
+    from agent.bench.reevaluate import reevaluate
+
+    runs = [(t, m, s) for t in args.tasks for m in args.methods for s in args.seeds]
+    missing = [
+        str(folder)
+        for t, m, s in runs
+        if not (folder := args.results / t / m / f"seed{s}" / "checkpoints").is_dir()
+    ]
+    if missing:
+        raise ConfigError(
+            "no kept checkpoints (train with --keep-checkpoints) in: " + ", ".join(missing)
+        )
+    torch.set_num_threads(args.threads)
+
+    def show(task: str, label: str, seed: int, row: dict) -> None:
+        print(f"{task} {label} seed {seed} {row['env_step']:>7,}: {row['success']}", flush=True)
+
+    count = reevaluate(
+        args.results, args.out, runs, args.episodes, args.from_step, args.goal_seed, show
+    )
+    print(f"{count} checkpoints evaluated; results in {args.out}")
     return 0
 
 

@@ -143,8 +143,11 @@ def _at(c: Curve | None, step: int) -> str:
     return f"{c.iqm[i]:.2f} [{c.lower[i]:.2f}, {c.upper[i]:.2f}]"
 
 
-def build(results: Path, plot: Path | None, reps: int = 2000) -> str:
-    """The report as Markdown; also draws `plot` (PNG) when given."""
+def build(
+    results: Path, plot: Path | None, reps: int = 2000, reevaluated: Path | None = None
+) -> str:
+    """The report as Markdown; also draws `plot` (PNG) when given, and adds the table of
+    `ubp2 bench reevaluate`'s figures when `reevaluated` holds any."""
     everything = load(results)
     if not everything.runs:
         raise FileNotFoundError(f"no runs under {results}")
@@ -243,6 +246,8 @@ def build(results: Path, plot: Path | None, reps: int = 2000) -> str:
                         + "|"
                     )
     lines += ["", *_where_ubp2_lost(per_task)]
+    if reevaluated is not None and reevaluated.is_dir():
+        lines += _reevaluated_table(reevaluated, reps)
     if running:
         lines += [
             "",
@@ -258,6 +263,41 @@ def build(results: Path, plot: Path | None, reps: int = 2000) -> str:
         _plot(per_task, overall, plot)
         lines += ["", f"![IQM success against environment steps](img/{plot.name})"]
     return "\n".join(lines)
+
+
+def _reevaluated_table(folder: Path, reps: int) -> list[str]:
+    """IQM [95% CI] over seeds of the re-evaluated checkpoints, at the steps where every seed
+    of a (task, method) has a figure."""
+    from agent.bench.reevaluate import episodes_of, load
+
+    found = load(folder)
+    if not found:
+        return []
+    steps = sorted({s for seeds in found.values() for by in seeds.values() for s in by})
+    counts = ", ".join(map(str, sorted(episodes_of(folder))))
+    lines = [
+        "",
+        f"Re-evaluated checkpoints (`ubp2 bench reevaluate`): {counts} evaluation episodes per "
+        "point on one goal sequence shared by every run, as the trainer evaluates. IQM over "
+        "seeds [95% stratified-bootstrap CI].",
+        "",
+        "| task | method | seeds | " + " | ".join(f"{s // 1000}k" for s in steps) + " |",
+        "|---|---|---:|" + "---|" * len(steps),
+    ]
+    for (task, label), seeds in sorted(
+        found.items(), key=lambda kv: (kv[0][0], _method_key(kv[0][1]))
+    ):
+        cells = []
+        for step in steps:
+            values = [by[step] for by in seeds.values() if step in by]
+            if len(values) < len(seeds):
+                cells.append("–")
+                continue
+            scores = np.array(values)[:, None]  # (runs, 1 task)
+            lower, upper = stratified_bootstrap_ci(scores, reps=reps)
+            cells.append(f"{iqm(scores):.2f} [{lower:.2f}, {upper:.2f}]")
+        lines.append(f"| {task} | {label} | {len(seeds)} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:

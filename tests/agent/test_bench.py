@@ -23,7 +23,7 @@ TOY_OPTIONS = (
 )
 
 
-def _toy_grid(methods=("ubp2", "mbp"), env_steps=300) -> Grid:
+def _toy_grid(methods=("ubp2", "mbp"), env_steps=300, more_options="") -> Grid:
     return Grid(
         tasks=["toy-reach"],
         methods=list(methods),
@@ -32,7 +32,7 @@ def _toy_grid(methods=("ubp2", "mbp"), env_steps=300) -> Grid:
         budget=10,
         queries_per_round=10,
         round_every_env_steps=100,
-        train_options=TOY_OPTIONS,
+        train_options=TOY_OPTIONS + more_options,
     )
 
 
@@ -206,6 +206,55 @@ def test_grid_runs_what_is_missing_and_resumes_without_redoing(tmp_path):
     assert main(["bench", "learning", "--tasks", "toy-reach", "--methods", "ubp2", "mbp",
                  "--seeds", "0", "--env-steps", "300", "--results", str(results)]) == 0  # fmt: skip
     assert (ubp2 / "metrics.csv").stat().st_mtime_ns == stamp
+
+
+def test_reevaluate_replays_kept_checkpoints_as_the_trainer_evaluates_and_resumes(tmp_path):
+    results, out = tmp_path / "results", tmp_path / "again"
+    grid = _toy_grid(methods=("ubp2",), more_options=" --keep-checkpoints")
+    assert run_local(grid.pending(results), results, 1, 1) == {grid.jobs[0]: 0}
+    run = grid.jobs[0].folder(results)
+    kept = sorted(int(p.name[3:]) for p in (run / "checkpoints").glob("env*"))
+    assert kept and kept[-1] == 300
+    trainer = [r for r in csv.DictReader((run / "metrics.csv").open()) if r["eval_success"]]
+    # The trainer's last evaluation (its 2nd) used goals seeded 0 + 10,000 + 1 and 5 episodes
+    # (the toy task's setting): the same goals and count must give the same figures.
+    args = ["bench", "reevaluate", "--results", str(results), "--tasks", "toy-reach",
+            "--methods", "ubp2", "--seeds", "0", "--episodes", "5", "--goal-seed", "10001",
+            "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    path = out / "toy-reach" / "ubp2" / "seed0.csv"
+    rows = list(csv.DictReader(path.open()))
+    assert [int(r["env_step"]) for r in rows] == kept
+    last = rows[-1]
+    assert last["episodes"] == "5" and float(last["success"]) == int(last["successes"]) / 5
+    assert float(last["success"]) == float(trainer[-1]["eval_success"])
+    assert float(last["mean_return"]) == pytest.approx(float(trainer[-1]["eval_return"]), abs=0.06)
+    # done checkpoints are not evaluated again
+    stamp = path.stat().st_mtime_ns
+    assert main(args) == 0 and path.stat().st_mtime_ns == stamp
+    # a run without kept checkpoints is a one-line error
+    assert main([*args[:7], "mbp", *args[8:]]) == 2
+
+
+def test_report_adds_the_reevaluated_table(tmp_path):
+    results, again = tmp_path / "results", tmp_path / "again"
+    _fake_run(results, "door-close-v3", "ubp2", 0, [0.0, 1.0])
+    for seed, (a, b) in enumerate([(0.5, 1.0), (0.25, 0.0), (0.75, 1.0)]):
+        folder = again / "door-close-v3" / "ubp2"
+        folder.mkdir(parents=True, exist_ok=True)
+        rows = [
+            f"{s},policy,20,{int(v * 20)},{v:.3f},1.0,1.0" for s, v in ((50_000, a), (60_000, b))
+        ]
+        (folder / f"seed{seed}.csv").write_text(
+            "env_step,phase,episodes,successes,success,mean_return,wall_s\n" + "\n".join(rows)
+        )
+    lines = build(results, None, reps=300, reevaluated=again).splitlines()
+    assert "| task | method | seeds | 50k | 60k |" in lines
+    row = next(line for line in lines if line.startswith("| door-close-v3 | ubp2 | 3 | 0."))
+    # 3 seeds: the IQM is the mean, 0.50 at 50k and 0.67 at 60k; CIs lie within the values
+    assert row.startswith("| door-close-v3 | ubp2 | 3 | 0.50 [0.25, 0.75] | 0.67 [")
+    assert any("20 evaluation episodes per point" in line for line in lines)
+    assert not any("Re-evaluated" in line for line in build(results, None, reps=300).splitlines())
 
 
 def test_unknown_method_is_a_one_line_error(tmp_path, capsys):

@@ -1,0 +1,127 @@
+"""`ubp2 bench reevaluate`: re-play a grid's kept checkpoints with more evaluation episodes.
+
+The trainer evaluates with 3 episodes per point (a planning evaluation costs about 16 s an
+episode on one thread), so one episode moves a seed's figure by 0.33. This loads every
+checkpoint a run kept (`ubp2 train --keep-checkpoints` writes `RUN/checkpoints/envNNNNNNN/`)
+and plays `episodes` evaluation episodes exactly as the trainer's evaluation does
+(`eval_action`: no bonus, no noise; UBP2/MBP plan if they were planning at that checkpoint and
+act with π after the budget switch). Every run and checkpoint sees one goal sequence
+(`goal_seed`), so methods are compared on the same goals.
+
+Results go to `OUT/TASK/LABEL/seedS.csv`, one row per checkpoint. Checkpoints already there
+are skipped, so an interrupted re-evaluation resumes. `ubp2 bench report` adds a table of
+these figures (IQM over seeds with bootstrap CIs) when the folder exists.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+FIELDS = ("env_step", "phase", "episodes", "successes", "success", "mean_return", "wall_s")
+
+
+def evaluate_checkpoint(run: Path, checkpoint: Path, episodes: int, goal_seed: int) -> dict:
+    """One CSV row: `episodes` evaluation episodes of the agent saved in `checkpoint`."""
+    from agent.core.config import AgentConfig
+    from agent.envs import make_env
+    from agent.train import build_agent
+
+    config = AgentConfig.from_dict(json.loads((run / "config.json").read_text()))
+    state = json.loads((checkpoint / "trainer.json").read_text())["state"]
+    env = make_env(config.run.task, goal_seed, config.run.action_repeat)
+    agent = build_agent(env.spec.obs_dim, env.spec.action_dim, config)
+    agent.load_state_dict(torch.load(checkpoint / "agent.pt", weights_only=False))
+    # the trainer's rule (`Trainer._evaluate`)
+    planning = bool(state["planning"]) and state["env_step"] > config.run.seed_env_steps
+    start = time.perf_counter()
+    successes, returns = [], []
+    try:
+        for _ in range(episodes):
+            obs, success, total = env.reset(), False, 0.0
+            agent.start_episode()
+            while True:
+                result = env.step(agent.eval_action(obs, planning))
+                success = success or result.oracle.success
+                total += result.oracle.true_reward
+                obs = result.obs
+                if result.truncated:
+                    break
+            successes.append(success)
+            returns.append(total)
+    finally:
+        env.close()
+    return {
+        "env_step": state["env_step"],
+        "phase": "plan" if planning else "policy",
+        "episodes": episodes,
+        "successes": int(np.sum(successes)),
+        "success": f"{np.mean(successes):.3f}",
+        "mean_return": f"{np.mean(returns):.1f}",
+        "wall_s": f"{time.perf_counter() - start:.1f}",
+    }
+
+
+def reevaluate(
+    results: Path,
+    out: Path,
+    runs: Iterable[tuple[str, str, int]],
+    episodes: int,
+    from_step: int = 0,
+    goal_seed: int = 50_000,
+    report: Callable[[str, str, int, dict], None] | None = None,
+) -> int:
+    """Evaluate every kept checkpoint at or after `from_step` of each (task, label, seed) run
+    that `out` does not have yet; returns how many it evaluated."""
+    count = 0
+    for task, label, seed in runs:
+        run = results / task / label / f"seed{seed}"
+        path = out / task / label / f"seed{seed}.csv"
+        done = set(read(path))
+        for checkpoint in sorted((run / "checkpoints").glob("env*")):
+            step = int(checkpoint.name.removeprefix("env"))
+            if step < from_step or step in done:
+                continue
+            row = evaluate_checkpoint(run, checkpoint, episodes, goal_seed)
+            _append(path, row)
+            count += 1
+            if report:
+                report(task, label, seed, row)
+    return count
+
+
+def read(path: Path) -> dict[int, float]:
+    """env step -> success, from one run's re-evaluation CSV ({} when there is none)."""
+    if not path.exists():
+        return {}
+    return {int(r["env_step"]): float(r["success"]) for r in csv.DictReader(path.open())}
+
+
+def load(out: Path) -> dict[tuple[str, str], dict[int, dict[int, float]]]:
+    """(task, label) -> seed -> env step -> success, for every CSV under `out`."""
+    found: dict[tuple[str, str], dict[int, dict[int, float]]] = {}
+    for path in sorted(out.glob("*/*/seed*.csv")):
+        task, label = path.parent.parent.name, path.parent.name
+        found.setdefault((task, label), {})[int(path.stem.removeprefix("seed"))] = read(path)
+    return found
+
+
+def episodes_of(out: Path) -> set[int]:
+    """The episode counts the CSVs under `out` were made with."""
+    return {int(r["episodes"]) for p in out.glob("*/*/seed*.csv") for r in csv.DictReader(p.open())}
+
+
+def _append(path: Path, row: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, FIELDS)
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
