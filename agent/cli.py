@@ -320,8 +320,8 @@ def _add_bench_commands(sub) -> None:
     report.add_argument(
         "--reevaluated",
         type=Path,
-        default=Path("benchmarks/results/reevaluate"),
-        help="add the table of `bench reevaluate`'s figures from this folder, if it exists",
+        help="add the table of `bench reevaluate`'s figures from this folder, if it exists "
+        "(default: 'reevaluate' beside --results)",
     )
     report.set_defaults(run=_cmd_bench_report)
     again = kinds.add_parser(
@@ -394,7 +394,8 @@ def _cmd_bench_report(args: argparse.Namespace) -> int:
     from agent.bench.report import build, write_docs_section
 
     try:
-        text = build(args.results, args.plot, args.reps, args.reevaluated)
+        reevaluated = args.reevaluated or args.results.parent / "reevaluate"
+        text = build(args.results, args.plot, args.reps, reevaluated)
     except FileNotFoundError as exc:
         raise ConfigError(str(exc)) from exc
     print(text)

@@ -9,7 +9,8 @@ act with π after the budget switch). Every run and checkpoint sees one goal seq
 (`goal_seed`), so methods are compared on the same goals.
 
 Results go to `OUT/TASK/LABEL/seedS.csv`, one row per checkpoint. Checkpoints already there
-are skipped, so an interrupted re-evaluation resumes. `ubp2 bench report` adds a table of
+are skipped, so an interrupted re-evaluation resumes (whatever episode count and goal seed
+made the row; delete a CSV to redo its run with other settings). `ubp2 bench report` adds a table of
 these figures (IQM over seeds with bootstrap CIs) when the folder exists.
 """
 

@@ -166,6 +166,8 @@ def test_report_cli_writes_its_docs_section(tmp_path):
     )
     text = doc.read_text()
     assert code == 0 and "old" not in text and "| door-close-v3 | ubp2 | 1 |" in text
+    # re-evaluations are looked for beside --results, not in this repository's folder
+    assert "Re-evaluated" not in text
     assert text.endswith("<!-- learning:end -->\ntail\n")
     assert main(["bench", "report", "--results", str(tmp_path / "none")]) == 2
 
