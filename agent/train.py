@@ -25,7 +25,7 @@ import torch
 from agent.core.agent import UBP2Agent
 from agent.core.budget import PreferenceBudget
 from agent.core.buffer import ReplayBuffer
-from agent.core.config import AgentConfig
+from agent.core.config import AgentConfig, RunConfig
 from agent.envs import make_env
 from agent.envs.types import PreferenceEnv
 from agent.errors import ConfigError
@@ -87,6 +87,41 @@ def build_agent(obs_dim: int, action_dim: int, config: AgentConfig):
     if config.method in BASELINE_METHODS:
         return build_baseline(obs_dim, action_dim, config)
     return UBP2Agent(obs_dim, action_dim, config)
+
+
+def evaluation_plans(state: LoopState, run: RunConfig) -> bool:
+    """Whether evaluation episodes plan (UBP2/MBP in the planning phase, past the random seed
+    steps) rather than act with π."""
+    return state.planning and state.env_step > run.seed_env_steps
+
+
+def evaluate(
+    agent, config: AgentConfig, state: LoopState, goal_seed: int, episodes: int
+) -> tuple[list[bool], list[float]]:
+    """Evaluation episodes (success: any step succeeded; the true return) on the goals that
+    `goal_seed` draws. They exploit: no optimism bonus, no action noise; UBP2 and MBP plan
+    while `state` is in the planning phase (past the random seed steps), then act with π."""
+    r = config.run
+    planning = evaluation_plans(state, r)
+    env = make_env(r.task, goal_seed, r.action_repeat)
+    successes, returns = [], []
+    try:
+        for _ in range(episodes):
+            obs = env.reset()
+            agent.start_episode()
+            success, total = False, 0.0
+            while True:
+                result = env.step(agent.eval_action(obs, planning))
+                success = success or result.oracle.success
+                total += result.oracle.true_reward
+                obs = result.obs
+                if result.truncated:
+                    break
+            successes.append(success)
+            returns.append(total)
+    finally:
+        env.close()
+    return successes, returns
 
 
 class Trainer:
@@ -306,24 +341,9 @@ class Trainer:
     # --- evaluation ---------------------------------------------------------------------
     def _evaluate(self) -> dict:
         r, s = self.config.run, self.state
-        env = make_env(r.task, r.seed + 10_000 + s.evals, r.action_repeat)
-        successes, returns = [], []
-        for _ in range(r.eval_episodes):
-            obs = env.reset()
-            self.agent.start_episode()
-            success, total = False, 0.0
-            while True:
-                # Evaluation exploits: no optimism bonus, no action noise.
-                action = self.agent.eval_action(obs, s.planning and s.env_step > r.seed_env_steps)
-                result = env.step(action)
-                success = success or result.oracle.success
-                total += result.oracle.true_reward
-                obs = result.obs
-                if result.truncated:
-                    break
-            successes.append(success)
-            returns.append(total)
-        env.close()
+        successes, returns = evaluate(
+            self.agent, self.config, s, r.seed + 10_000 + s.evals, r.eval_episodes
+        )
         s.evals += 1
         return {
             "eval_success": f"{np.mean(successes):.3f}",

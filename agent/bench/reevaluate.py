@@ -28,39 +28,18 @@ import torch
 FIELDS = ("env_step", "phase", "episodes", "successes", "success", "mean_return", "wall_s")
 
 
-def evaluate_checkpoint(run: Path, checkpoint: Path, episodes: int, goal_seed: int) -> dict:
-    """One CSV row: `episodes` evaluation episodes of the agent saved in `checkpoint`."""
-    from agent.core.config import AgentConfig
-    from agent.envs import make_env
-    from agent.train import build_agent
+def evaluate_checkpoint(agent, config, checkpoint: Path, episodes: int, goal_seed: int) -> dict:
+    """One CSV row: `episodes` evaluation episodes of `agent` (built for the run's `config`)
+    with the weights saved in `checkpoint`."""
+    from agent.train import LoopState, evaluate, evaluation_plans
 
-    config = AgentConfig.from_dict(json.loads((run / "config.json").read_text()))
-    state = json.loads((checkpoint / "trainer.json").read_text())["state"]
-    env = make_env(config.run.task, goal_seed, config.run.action_repeat)
-    agent = build_agent(env.spec.obs_dim, env.spec.action_dim, config)
+    state = LoopState(**json.loads((checkpoint / "trainer.json").read_text())["state"])
     agent.load_state_dict(torch.load(checkpoint / "agent.pt", weights_only=False))
-    # the trainer's rule (`Trainer._evaluate`)
-    planning = bool(state["planning"]) and state["env_step"] > config.run.seed_env_steps
     start = time.perf_counter()
-    successes, returns = [], []
-    try:
-        for _ in range(episodes):
-            obs, success, total = env.reset(), False, 0.0
-            agent.start_episode()
-            while True:
-                result = env.step(agent.eval_action(obs, planning))
-                success = success or result.oracle.success
-                total += result.oracle.true_reward
-                obs = result.obs
-                if result.truncated:
-                    break
-            successes.append(success)
-            returns.append(total)
-    finally:
-        env.close()
+    successes, returns = evaluate(agent, config, state, goal_seed, episodes)
     return {
-        "env_step": state["env_step"],
-        "phase": "plan" if planning else "policy",
+        "env_step": state.env_step,
+        "phase": "plan" if evaluation_plans(state, config.run) else "policy",
         "episodes": episodes,
         "successes": int(np.sum(successes)),
         "success": f"{np.mean(successes):.3f}",
@@ -80,16 +59,29 @@ def reevaluate(
 ) -> int:
     """Evaluate every kept checkpoint at or after `from_step` of each (task, label, seed) run
     that `out` does not have yet; returns how many it evaluated."""
+    from agent.core.config import AgentConfig
+    from agent.envs import make_env
+    from agent.train import build_agent
+
     count = 0
     for task, label, seed in runs:
         run = results / task / label / f"seed{seed}"
         path = out / task / label / f"seed{seed}.csv"
-        done = set(read(path))
-        for checkpoint in sorted((run / "checkpoints").glob("env*")):
-            step = int(checkpoint.name.removeprefix("env"))
-            if step < from_step or step in done:
-                continue
-            row = evaluate_checkpoint(run, checkpoint, episodes, goal_seed)
+        done = read(path)
+        todo = [
+            c
+            for c in sorted((run / "checkpoints").glob("env*"))
+            if (step := int(c.name.removeprefix("env"))) >= from_step and step not in done
+        ]
+        if not todo:
+            continue
+        # One agent per run (so a planner compiles once); each checkpoint loads its weights.
+        config = AgentConfig.from_dict(json.loads((run / "config.json").read_text()))
+        env = make_env(config.run.task, goal_seed, config.run.action_repeat)
+        agent = build_agent(env.spec.obs_dim, env.spec.action_dim, config)
+        env.close()
+        for checkpoint in todo:
+            row = evaluate_checkpoint(agent, config, checkpoint, episodes, goal_seed)
             _append(path, row)
             count += 1
             if report:
@@ -97,25 +89,20 @@ def reevaluate(
     return count
 
 
-def read(path: Path) -> dict[int, float]:
-    """env step -> success, from one run's re-evaluation CSV ({} when there is none)."""
+def read(path: Path) -> dict[int, dict[str, str]]:
+    """env step -> CSV row, from one run's re-evaluation CSV ({} when there is none)."""
     if not path.exists():
         return {}
-    return {int(r["env_step"]): float(r["success"]) for r in csv.DictReader(path.open())}
+    return {int(r["env_step"]): r for r in csv.DictReader(path.open())}
 
 
-def load(out: Path) -> dict[tuple[str, str], dict[int, dict[int, float]]]:
-    """(task, label) -> seed -> env step -> success, for every CSV under `out`."""
-    found: dict[tuple[str, str], dict[int, dict[int, float]]] = {}
+def load(out: Path) -> dict[tuple[str, str], dict[int, dict[int, dict[str, str]]]]:
+    """(task, label) -> seed -> env step -> CSV row, for every CSV under `out`."""
+    found: dict[tuple[str, str], dict[int, dict[int, dict[str, str]]]] = {}
     for path in sorted(out.glob("*/*/seed*.csv")):
         task, label = path.parent.parent.name, path.parent.name
         found.setdefault((task, label), {})[int(path.stem.removeprefix("seed"))] = read(path)
     return found
-
-
-def episodes_of(out: Path) -> set[int]:
-    """The episode counts the CSVs under `out` were made with."""
-    return {int(r["episodes"]) for p in out.glob("*/*/seed*.csv") for r in csv.DictReader(p.open())}
 
 
 def _append(path: Path, row: dict) -> None:

@@ -268,13 +268,14 @@ def build(
 def _reevaluated_table(folder: Path, reps: int) -> list[str]:
     """IQM [95% CI] over seeds of the re-evaluated checkpoints, at the steps where every seed
     of a (task, method) has a figure."""
-    from agent.bench.reevaluate import episodes_of, load
+    from agent.bench.reevaluate import load as load_reevaluated
 
-    found = load(folder)
+    found = load_reevaluated(folder)
     if not found:
         return []
-    steps = sorted({s for seeds in found.values() for by in seeds.values() for s in by})
-    counts = ", ".join(map(str, sorted(episodes_of(folder))))
+    rows = [row for seeds in found.values() for by in seeds.values() for row in by.values()]
+    steps = sorted({int(row["env_step"]) for row in rows})
+    counts = ", ".join(map(str, sorted({int(row["episodes"]) for row in rows})))
     lines = [
         "",
         f"Re-evaluated checkpoints (`ubp2 bench reevaluate`): {counts} evaluation episodes per "
@@ -289,7 +290,7 @@ def _reevaluated_table(folder: Path, reps: int) -> list[str]:
     ):
         cells = []
         for step in steps:
-            values = [by[step] for by in seeds.values() if step in by]
+            values = [float(by[step]["success"]) for by in seeds.values() if step in by]
             if len(values) < len(seeds):
                 cells.append("–")
                 continue
