@@ -194,8 +194,10 @@ class UBP2Agent:
         self.model = WorldModel(obs_dim, action_dim, config.model)
         groups = self.model.parameter_groups()
         self._model_params = groups["model"]
-        self.optim = torch.optim.Adam(groups["model"], lr=config.optim.lr)
-        self.pi_optim = torch.optim.Adam(groups["policy"], lr=config.optim.lr, eps=1e-5)
+        # Fused Adam: one kernel per step instead of several ops per tensor (about 6 % of the
+        # update on CPU, docs/benchmarks.md).
+        self.optim = torch.optim.Adam(groups["model"], lr=config.optim.lr, fused=True)
+        self.pi_optim = torch.optim.Adam(groups["policy"], lr=config.optim.lr, eps=1e-5, fused=True)
         # The planner runs forward passes only: give it a bf16 copy of the model (native bf16
         # kernels, no autocast casts), refreshed from the fp32 weights before each plan.
         self.plan_model = self.model
@@ -221,10 +223,9 @@ class UBP2Agent:
     def _sync_plan_model(self) -> None:
         if self._plan_model_stale and self.plan_model is not self.model:
             with torch.no_grad():
-                for dst, src in zip(
-                    self.plan_model.parameters(), self.model.parameters(), strict=True
-                ):
-                    dst.copy_(src)
+                torch._foreach_copy_(
+                    list(self.plan_model.parameters()), list(self.model.parameters())
+                )
         self._plan_model_stale = False
 
     def plan(self, obs: np.ndarray, explore: bool = True) -> np.ndarray:
@@ -436,8 +437,10 @@ class UBP2Agent:
     def load_state_dict(self, state: dict) -> None:
         self.model.load_state_dict(state["model"])
         self._plan_model_stale = True
-        self.optim.load_state_dict(state["optim"])
-        self.pi_optim.load_state_dict(state["pi_optim"])
+        for optim, key in ((self.optim, "optim"), (self.pi_optim, "pi_optim")):
+            optim.load_state_dict(state[key])
+            for group in optim.param_groups:
+                group["fused"] = True  # checkpoints from before the fused optimisers say None
         self.tuner.load_state_dict(state["tuner"])
         self.labels.load_state_dict(state["labels"])
         self.q_scale.value, self.q_scale.initialised = state["q_scale"]

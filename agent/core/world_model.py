@@ -64,14 +64,18 @@ class WorldModel(nn.Module):
         return net(torch.cat([z, a], dim=-1)).squeeze(-1)
 
     def pi(
-        self, z: torch.Tensor, deterministic: bool = False
+        self, z: torch.Tensor, deterministic: bool = False, eps: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Policy prior, tanh-squashed Gaussian: z (B, L) -> action (B, A), log_prob (B,), std."""
+        """Policy prior, tanh-squashed Gaussian: z (B, L) -> action (B, A), log_prob (B,), std.
+
+        `eps` (B, A): the standard normal draw to use (None: drawn here; zero if deterministic).
+        """
         mean, log_std = self._pi(z).chunk(2, dim=-1)
         lo, hi = self.config.policy_log_std_min, self.config.policy_log_std_max
         log_std = lo + 0.5 * (hi - lo) * (torch.tanh(log_std) + 1.0)
         std = log_std.exp()
-        eps = torch.zeros_like(mean) if deterministic else torch.randn_like(mean)
+        if eps is None:
+            eps = torch.zeros_like(mean) if deterministic else torch.randn_like(mean)
         pre_tanh = mean + std * eps
         action = torch.tanh(pre_tanh)
         gaussian = (-0.5 * eps.square() - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
@@ -80,8 +84,7 @@ class WorldModel(nn.Module):
 
     @torch.no_grad()
     def update_targets(self, tau: float) -> None:
-        for p, p_target in zip(self._q.parameters(), self._q_target.parameters(), strict=True):
-            p_target.lerp_(p, tau)
+        torch._foreach_lerp_(list(self._q_target.parameters()), list(self._q.parameters()), tau)
 
     def parameter_groups(self) -> dict[str, list[nn.Parameter]]:
         """World-model parameters (trained by the joint loss) apart from the policy's."""

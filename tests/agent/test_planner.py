@@ -1,12 +1,15 @@
 """The optimistic planner on hand-built models whose best action is known."""
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 from torch import nn
 
 from agent.core.bonus import Betas
-from agent.core.config import PlannerConfig
-from agent.core.planner import OptimisticMPPI
+from agent.core.config import AgentConfig, PlannerConfig, apply_size
+from agent.core.planner import OptimisticMPPI, PlanNoise
+from agent.core.world_model import WorldModel
 
 
 class HandModel(nn.Module):
@@ -47,7 +50,7 @@ class HandModel(nn.Module):
             q = q + self.value_spread(z)[None] * torch.linspace(-1, 1, 5)[:, None]
         return q
 
-    def pi(self, z, deterministic=False):
+    def pi(self, z, deterministic=False, eps=None):
         return torch.zeros(z.shape[0], 2), torch.zeros(z.shape[0]), torch.ones(z.shape[0], 2)
 
 
@@ -86,9 +89,11 @@ def test_raising_beta_r_picks_the_action_the_reward_members_disagree_about():
         mean_reward=lambda a: -0.05 * a[:, 1] ** 2,
         spread=torch.tensor([-2.0, -1.0, 0.0, 1.0, 2.0]),
     )
-    cautious = np.abs(_plan(model, Betas(0.0, 0.0, 0.0))[:, 1]).mean()
-    optimistic = np.abs(_plan(model, Betas(50.0, 0.0, 0.0))[:, 1]).mean()
-    assert cautious < 0.3 < 0.6 < optimistic, (cautious, optimistic)
+    # |a[1]| under β_r = 50 averages about 0.66 over seeds, and 8 plans vary by about 0.13, so
+    # 32 plans keep the margin above 0.5 whatever the random draws.
+    cautious = np.abs(_plan(model, Betas(0.0, 0.0, 0.0), repeats=32)[:, 1]).mean()
+    optimistic = np.abs(_plan(model, Betas(50.0, 0.0, 0.0), repeats=32)[:, 1]).mean()
+    assert cautious < 0.3 < 0.5 < optimistic, (cautious, optimistic)
 
 
 def test_raising_beta_d_seeks_dynamics_disagreement():
@@ -117,3 +122,29 @@ def test_warm_start_shifts_the_previous_plan():
     assert planner._previous_mean is not None
     planner.reset()
     assert planner._previous_mean is None
+
+
+def test_the_compiled_planning_step_computes_what_the_eager_one_does():
+    """Real runs compile `refine` whole; for the same random draws it must give the eager
+    result (a tiny fp32 world model, so the only differences are float reassociation)."""
+    config = apply_size(AgentConfig(), "tiny")
+    planner_config = replace(config.planner, horizon=2, iterations=2)
+    torch.manual_seed(0)
+    model = WorldModel(6, 2, config.model)
+    eager = OptimisticMPPI(model, planner_config, discount=0.99)
+    compiled = OptimisticMPPI(model, planner_config, discount=0.99, compile=True)
+    z0 = model.encode(torch.randn(1, 6))
+    mean = torch.full((2, 2), 0.3)
+    betas = torch.tensor([1.0, 0.5, 0.2])
+    with torch.no_grad():
+        noise = PlanNoise.draw(planner_config, 2)
+        want = eager._refine(z0, mean, noise, betas)
+        got = compiled._refine(z0, mean, noise, betas)
+    assert compiled._refine is not compiled.refine
+    for name in ("mean", "std", "elite_actions", "weights"):
+        torch.testing.assert_close(getattr(got, name), getattr(want, name), atol=1e-4, rtol=1e-4)
+    for name in ("total", "bonus_r", "bonus_d", "bonus_v"):
+        torch.testing.assert_close(
+            getattr(got.scores, name), getattr(want.scores, name), atol=1e-4, rtol=1e-4
+        )
+    assert want.scores.bonus_d.abs().sum() > 0 and want.scores.bonus_r.abs().sum() > 0
