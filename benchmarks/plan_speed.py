@@ -8,6 +8,10 @@ the same run) on Meta-World-shaped data (39-d observations, 4-d actions). The
 floor is the plan's matrix-multiply FLOPs (counted by torch's FlopCounterMode) divided by the
 throughput of one large matmul in the same precision, measured here; the ratio says how far
 above pure arithmetic the planner runs.
+
+The host of a shared VM changes speed by up to 2x within minutes, so each setting is measured
+in `--rounds` rounds, each with its own matmul just before it: the table gives the median over
+rounds, with the fastest and slowest round in brackets.
 """
 
 from __future__ import annotations
@@ -106,16 +110,26 @@ def measure(config: AgentConfig, repeats: int) -> dict[str, float]:
     }
 
 
+def spread(values: list[float], digits: int = 1) -> str:
+    """'median (min–max)' of per-round figures."""
+    if len(values) == 1:
+        return f"{values[0]:.{digits}f}"
+    lo, mid, hi = min(values), statistics.median(values), max(values)
+    return f"{mid:.{digits}f} ({lo:.{digits}f}–{hi:.{digits}f})"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", nargs="+", default=["cpu", "tdmpc2"])
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--write-docs", action="store_true")
     args = parser.parse_args()
     lines = [
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}; "
-        f"medians of {args.repeats} steps; Meta-World shapes (obs 39, action 4).",
+        f"medians of {args.repeats} steps per round, {args.rounds} rounds (median over rounds, "
+        "fastest–slowest round in brackets); Meta-World shapes (obs 39, action 4).",
         "",
         "| size | threads | precision | plan ms | update ms | plan + update ms | eager update ms "
         "| eager / compiled update | plan GFLOP | matmul GFLOP/s | floor ms | plan / floor "
@@ -124,18 +138,32 @@ def main() -> None:
     ]
     for threads in args.threads:
         torch.set_num_threads(threads)
-        peak = {"bf16": matmul_gflops(torch.bfloat16), "fp32": matmul_gflops(torch.float32)}
         for size in args.sizes:
             config = apply_size(AgentConfig(), size)
             precision = "bf16" if config.model.bf16 else "fp32"
-            m = measure(config, args.repeats)
-            floor_ms = m["plan_gflop"] / peak[precision] * 1000
+            dtype = torch.bfloat16 if config.model.bf16 else torch.float32
+            rounds = []
+            for _ in range(args.rounds):
+                peak = matmul_gflops(dtype)
+                m = measure(config, args.repeats)
+                m["peak"] = peak
+                m["floor_ms"] = m["plan_gflop"] / peak * 1000
+                rounds.append(m)
+
+            def column(key, digits=1, rounds=rounds):
+                return spread([r[key] for r in rounds], digits)
+
+            def derived(f, digits=1, rounds=rounds):
+                return spread([f(r) for r in rounds], digits)
+
             row = (
-                f"| {size} | {threads} | {precision} | {m['plan_ms']:.1f} | {m['update_ms']:.1f} | "
-                f"{m['plan_ms'] + m['update_ms']:.1f} | {m['eager_update_ms']:.1f} | "
-                f"{m['eager_update_ms'] / m['update_ms']:.2f} | {m['plan_gflop']:.2f} | "
-                f"{peak[precision]:.0f} | {floor_ms:.1f} | {m['plan_ms'] / floor_ms:.1f} | "
-                f"{m['first_plan_s']:.1f} |"
+                f"| {size} | {threads} | {precision} | {column('plan_ms')} | "
+                f"{column('update_ms')} | {derived(lambda r: r['plan_ms'] + r['update_ms'])} | "
+                f"{column('eager_update_ms')} | "
+                f"{derived(lambda r: r['eager_update_ms'] / r['update_ms'], 2)} | "
+                f"{rounds[0]['plan_gflop']:.2f} | {column('peak', 0)} | {column('floor_ms')} | "
+                f"{derived(lambda r: r['plan_ms'] / r['floor_ms'])} | "
+                f"{rounds[0]['first_plan_s']:.1f} |"
             )
             print(row, flush=True)
             lines.append(row)

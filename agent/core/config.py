@@ -3,7 +3,7 @@
 Step units are named in each field: *agent steps* are decisions, *environment steps* are
 simulator steps (agent steps × action repeat). CPU defaults were chosen from measurements
 (docs/benchmarks.md): SiLU instead of Mish, latent 64 and MLP 192, 4 MPPI iterations, batch 128, a
-bf16 planning copy with compiled scoring.
+bf16 planning copy with a compiled planning step.
 """
 
 from __future__ import annotations
@@ -59,7 +59,8 @@ class PlannerConfig:
     min_std: float = 0.05
     max_std: float = 2.0
     compile: bool = True
-    """torch.compile the trajectory scoring (about 2x faster on CPU; about 30 s at first plan)."""
+    """torch.compile the whole planning step, every MPPI iteration as one graph (faster on CPU,
+    docs/benchmarks.md; about 40 s at the first plan on a cold cache)."""
 
 
 @dataclass(frozen=True)
@@ -374,7 +375,7 @@ def _baseline_schedule(config: AgentConfig, given: frozenset[str]) -> AgentConfi
 
 
 SIZE_PRESETS: dict[str, str] = {
-    "cpu": "default: latent 64, MLP 192, 256 samples, 4 iterations, bf16, compiled scoring",
+    "cpu": "default: latent 64, MLP 192, 256 samples, 4 iterations, bf16, compiled planning",
     "tdmpc2": "TD-MPC2's full size: latent 512, MLP 512, 512 samples, 6 iterations, batch 256",
     "tiny": "for tests and the toy task: latent 32, MLP 64, 64 samples, 3 iterations "
     "(baselines: MLPs 2 x 64, batch 64)",
