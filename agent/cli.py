@@ -336,7 +336,19 @@ def _add_bench_commands(sub) -> None:
     again.add_argument("--goal-seed", type=int, default=50_000, help="of the shared goals")
     again.add_argument("--threads", type=int, default=1, help="torch threads")
     again.add_argument("--results", type=Path, default=Path("benchmarks/results/learning"))
-    again.add_argument("--out", type=Path, default=Path("benchmarks/results/reevaluate"))
+    again.add_argument(
+        "--act",
+        choices=["trainer", "plan", "policy"],
+        default="trainer",
+        help="how UBP2/MBP act: as the trainer evaluated (default), always plan (β = 0), or "
+        "always with π; compares the planner with its policy on the same checkpoints",
+    )
+    again.add_argument(
+        "--out",
+        type=Path,
+        help="default: 'reevaluate' beside --results ('reevaluate-plan' or "
+        "'reevaluate-policy' with --act plan or policy)",
+    )
     again.set_defaults(run=_cmd_bench_reevaluate)
 
 
@@ -413,6 +425,13 @@ def _cmd_bench_reevaluate(args: argparse.Namespace) -> int:
 
     from agent.bench.reevaluate import reevaluate
 
+    if args.act == "plan":
+        from agent.baselines import BASELINE_METHODS
+
+        model_free = sorted({m for m in args.methods if m.split("@")[0] in BASELINE_METHODS})
+        if model_free:
+            names = ", ".join(model_free)
+            raise ConfigError(f"--act plan needs methods that plan ({names} do not)")
     runs = [(t, m, s) for t in args.tasks for m in args.methods for s in args.seeds]
     missing = [
         str(folder)
@@ -423,15 +442,17 @@ def _cmd_bench_reevaluate(args: argparse.Namespace) -> int:
         raise ConfigError(
             "no kept checkpoints (train with --keep-checkpoints) in: " + ", ".join(missing)
         )
+    folder = "reevaluate" if args.act == "trainer" else f"reevaluate-{args.act}"
+    out = args.out or args.results.parent / folder
     torch.set_num_threads(args.threads)
 
     def show(task: str, label: str, seed: int, row: dict) -> None:
         print(f"{task} {label} seed {seed} {row['env_step']:>7,}: {row['success']}", flush=True)
 
     count = reevaluate(
-        args.results, args.out, runs, args.episodes, args.from_step, args.goal_seed, show
+        args.results, out, runs, args.episodes, args.from_step, args.goal_seed, show, args.act
     )
-    print(f"{count} checkpoints evaluated; results in {args.out}")
+    print(f"{count} checkpoints evaluated; results in {out}")
     return 0
 
 

@@ -8,6 +8,10 @@ and plays `episodes` evaluation episodes exactly as the trainer's evaluation doe
 act with π after the budget switch). Every run and checkpoint sees one goal sequence
 (`goal_seed`), so methods are compared on the same goals.
 
+`act` changes how UBP2 and MBP act: "plan" plans at every checkpoint (with β = 0) and
+"policy" acts with π at every checkpoint, so the planner and the policy it trains can be
+compared on the same weights and goals (the CLI writes those to their own folder).
+
 Results go to `OUT/TASK/LABEL/seedS.csv`, one row per checkpoint. Checkpoints already there
 are skipped, so an interrupted re-evaluation resumes (whatever episode count and goal seed
 made the row; delete a CSV to redo its run with other settings). `ubp2 bench report` adds a table of
@@ -20,20 +24,27 @@ import csv
 import json
 import time
 from collections.abc import Callable, Iterable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 FIELDS = ("env_step", "phase", "episodes", "successes", "success", "mean_return", "wall_s")
+ACTS = ("trainer", "plan", "policy")
+"""How UBP2/MBP act: as the trainer's evaluation did at the checkpoint, always plan, always π."""
 
 
-def evaluate_checkpoint(agent, config, checkpoint: Path, episodes: int, goal_seed: int) -> dict:
+def evaluate_checkpoint(
+    agent, config, checkpoint: Path, episodes: int, goal_seed: int, act: str = "trainer"
+) -> dict:
     """One CSV row: `episodes` evaluation episodes of `agent` (built for the run's `config`)
-    with the weights saved in `checkpoint`."""
+    with the weights saved in `checkpoint`, acting as `act` says (`ACTS`)."""
     from agent.train import LoopState, evaluate, evaluation_plans
 
     state = LoopState(**json.loads((checkpoint / "trainer.json").read_text())["state"])
+    if act != "trainer":
+        state = replace(state, planning=act == "plan")
     agent.load_state_dict(torch.load(checkpoint / "agent.pt", weights_only=False))
     start = time.perf_counter()
     successes, returns = evaluate(agent, config, state, goal_seed, episodes)
@@ -56,6 +67,7 @@ def reevaluate(
     from_step: int = 0,
     goal_seed: int = 50_000,
     report: Callable[[str, str, int, dict], None] | None = None,
+    act: str = "trainer",
 ) -> int:
     """Evaluate every kept checkpoint at or after `from_step` of each (task, label, seed) run
     that `out` does not have yet; returns how many it evaluated."""
@@ -81,7 +93,7 @@ def reevaluate(
         agent = build_agent(env.spec.obs_dim, env.spec.action_dim, config)
         env.close()
         for checkpoint in todo:
-            row = evaluate_checkpoint(agent, config, checkpoint, episodes, goal_seed)
+            row = evaluate_checkpoint(agent, config, checkpoint, episodes, goal_seed, act)
             _append(path, row)
             count += 1
             if report:

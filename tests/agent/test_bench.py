@@ -236,6 +236,20 @@ def test_reevaluate_replays_kept_checkpoints_as_the_trainer_evaluates_and_resume
     assert main(args) == 0 and path.stat().st_mtime_ns == stamp
     # a run without kept checkpoints is a one-line error
     assert main([*args[:7], "mbp", *args[8:]]) == 2
+    # --act: the same checkpoints with π throughout, and planning throughout (past the seed
+    # steps), each in its own folder; the trainer's own figures are where it acted the same way
+    for act in ("policy", "plan"):
+        assert main([*args[:-1], str(tmp_path / act), "--act", act]) == 0
+    acted = {
+        act: list(csv.DictReader((tmp_path / act / "toy-reach" / "ubp2" / "seed0.csv").open()))
+        for act in ("policy", "plan")
+    }
+    assert [r["phase"] for r in acted["policy"]] == ["policy"] * len(kept)
+    assert [r["phase"] for r in acted["plan"]] == ["plan" if s > 100 else "policy" for s in kept]
+    for row in rows:
+        same = acted[row["phase"]][[int(r["env_step"]) for r in rows].index(int(row["env_step"]))]
+        assert (same["success"], same["mean_return"]) == (row["success"], row["mean_return"])
+    assert acted["policy"][-1]["mean_return"] != acted["plan"][-1]["mean_return"]
 
 
 def test_report_adds_the_reevaluated_table(tmp_path):
@@ -262,6 +276,8 @@ def test_report_adds_the_reevaluated_table(tmp_path):
 def test_unknown_method_is_a_one_line_error(tmp_path, capsys):
     code = main(["bench", "learning", "--methods", "nope", "--results", str(tmp_path)])
     assert code == 2 and "unknown method 'nope'" in capsys.readouterr().err
+    code = main(["bench", "reevaluate", "--methods", "ubp2", "rune@mistake", "--act", "plan"])
+    assert code == 2 and "(rune@mistake do not)" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(
