@@ -31,15 +31,14 @@ import numpy as np
 import torch
 
 FIELDS = ("env_step", "phase", "episodes", "successes", "success", "mean_return", "wall_s")
-ACTS = ("trainer", "plan", "policy")
-"""How UBP2/MBP act: as the trainer's evaluation did at the checkpoint, always plan, always π."""
 
 
 def evaluate_checkpoint(
     agent, config, checkpoint: Path, episodes: int, goal_seed: int, act: str = "trainer"
 ) -> dict:
     """One CSV row: `episodes` evaluation episodes of `agent` (built for the run's `config`)
-    with the weights saved in `checkpoint`, acting as `act` says (`ACTS`)."""
+    with the weights saved in `checkpoint`. UBP2/MBP act as the trainer's evaluation did at
+    the checkpoint (`act` "trainer"), always plan ("plan") or always use π ("policy")."""
     from agent.train import LoopState, evaluate, evaluation_plans
 
     state = LoopState(**json.loads((checkpoint / "trainer.json").read_text())["state"])
