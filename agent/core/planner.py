@@ -142,11 +142,12 @@ class OptimisticMPPI:
             policy_actions.append(model.pi(z, eps=noise.policy[t].to(dtype))[0].float())
             if t < horizon - 1:
                 z = model.next(z, policy_actions[t].to(dtype)).mean(0)
+        policy_block = torch.stack(policy_actions) if n_pi else None  # (H, n_pi, A)
         std = torch.full((horizon, action_dim), c.max_std)
         z_all = z0.expand(n, -1).contiguous()
         for i in range(c.iterations):
             sampled = (mean[:, None] + std[:, None] * noise.samples[i]).clamp(-1.0, 1.0)
-            actions = torch.cat([torch.stack(policy_actions), sampled], 1) if n_pi else sampled
+            actions = sampled if policy_block is None else torch.cat([policy_block, sampled], 1)
             scores = self.score(z_all, actions.to(dtype), betas, noise.terminal[i].to(dtype))
             elite_values, elite_idx = torch.topk(scores.total.float(), c.elites)
             elite_actions = actions[:, elite_idx]
