@@ -3,9 +3,10 @@
 - `ServiceClient`: HTTP with retries and backoff; 4xx answers raise `ServiceError` at once.
 - `HttpFeedback`: the `FeedbackSource` that puts the agent's queries in front of people. It
   renders and uploads clips in separate worker processes (each with its own renderer), creates
-  the pairs, long-polls the label feed in a background thread and never blocks the training
-  loop. Pair keys are the agent's query ids (`q<id>`), so uploads are idempotent and a resumed
-  agent recognises its pairs and their labels.
+  the pairs (never one whose two clips are identical), long-polls the label feed in a
+  background thread and never blocks the training loop. Pair keys are the agent's query ids
+  (`q<id>`), so uploads are idempotent and a resumed agent recognises its pairs and their
+  labels.
 - `run_teacher`: a B-Pref scripted teacher that signs in as an ordinary annotator account with
   the teacher role, reads the hidden true returns and answers through the same HTTP path as a
   person.
@@ -50,6 +51,11 @@ class ServiceError(Exception):
     def __init__(self, message: str, status: int | None = None) -> None:
         super().__init__(message)
         self.status = status
+
+
+class IdenticalClipsError(Exception):
+    """The two segments of a pair rendered to byte-identical clips (e.g. a robot at rest at the
+    same pose): a person could only answer "equal", so the pair is not uploaded."""
 
 
 class ServiceClient:
@@ -146,10 +152,24 @@ def _render_worker(server, token, experiment_id, task, seed, render, jobs, resul
     with tempfile.TemporaryDirectory(prefix="ubp2-clips-") as tmp:
         while (job := jobs.get()) is not None:
             try:
+                segments = (job.first, job.second)
+                infos = [
+                    encode_clip(
+                        renderer.render(seg.context, seg.snapshots),
+                        Path(tmp) / f"{job.key}-{i}{config.suffix}",
+                        config,
+                    )
+                    for i, seg in enumerate(segments)
+                ]
+                if infos[0].sha256 == infos[1].sha256:
+                    for info in infos:
+                        info.path.unlink()
+                    raise IdenticalClipsError(
+                        "both segments render to the same clip; not asked (withdrawn at the "
+                        "next round)"
+                    )
                 clip_ids = []
-                for i, seg in enumerate((job.first, job.second)):
-                    frames = renderer.render(seg.context, seg.snapshots)
-                    info = encode_clip(frames, Path(tmp) / f"{job.key}-{i}{config.suffix}", config)
+                for seg, info in zip(segments, infos, strict=True):
                     meta = dict(
                         sha256=info.sha256,
                         duration_s=info.duration_s,
@@ -262,6 +282,8 @@ class HttpFeedback:
         self.upload_seconds: list[float] = []
         """Per pair: from `submit` to the pair being visible to annotators."""
         self.upload_errors: list[str] = []
+        self.not_stored: set[int] = set()
+        """Query ids whose upload failed: the trainer withdraws them at its next round."""
 
     # -- lifecycle
     def _start(self) -> None:
@@ -435,6 +457,8 @@ class HttpFeedback:
                 log.info("pair %s visible to annotators after %.1f s", key, seconds)
             else:
                 self.upload_errors.append(f"{key}: {error}")
+                if (query_id := query_id_of(key)) is not None:
+                    self.not_stored.add(query_id)
                 log.error("could not upload pair %s: %s", key, error)
 
     def _ingest(self) -> None:

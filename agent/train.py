@@ -310,9 +310,10 @@ class Trainer:
     def _retire_stale(self) -> None:
         """Withdraw queries a remote source (people) has not answered that are no longer worth
         asking: those still open after `stale_rounds` further rounds came due (skipped, or
-        behind newer ones), and those the reward model has made uninformative (its members'
-        disagreement fell below `uninformative_fraction` of what it was when asked). Their
-        budget is asked anew."""
+        behind newer ones), those the reward model has made uninformative (its members'
+        disagreement fell below `uninformative_fraction` of what it was when asked), and those
+        the source could not put in front of people (`not_stored`: an upload that failed, or
+        two identical clips). Their budget is asked anew."""
         s, q = self.state, self.config.query
         if not hasattr(self.feedback, "retire") or not self.outstanding:
             return
@@ -323,10 +324,12 @@ class Trainer:
         )
         open_pairs = list(self.outstanding.values())
         now = self.agent.pair_disagreement(self.buffer, open_pairs)
+        not_stored = getattr(self.feedback, "not_stored", set())
         stale = sorted(
             p.query_id
             for p, spread in zip(open_pairs, now, strict=True)
             if p.query_id < cutoff
+            or p.query_id in not_stored
             or (p.uncertainty > 0 and spread < q.uninformative_fraction * p.uncertainty)
         )
         if not stale:
@@ -354,11 +357,10 @@ class Trainer:
     def _reward_accuracy(self) -> float:
         """Agreement with the true reward on random buffer pairs never shown to the teacher."""
         r, length = self.config.run, self.config.query.segment_length
-        if len(self.buffer.valid_starts(length)) == 0:
+        if len(self.buffer.valid_starts(length)) < 2:
             return math.nan
         rng = np.random.default_rng(r.seed + 99 + self.state.evals)
-        starts = self.buffer.sample_segments(2 * r.accuracy_pairs, length, rng)
-        first, second = starts[: r.accuracy_pairs], starts[r.accuracy_pairs :]
+        first, second = self.buffer.sample_pairs(r.accuracy_pairs, length, rng)
         asked = set(zip(self.agent.labels.first, self.agent.labels.second, strict=True))
         keep = np.array(
             [

@@ -76,6 +76,21 @@ class ReplayBuffer:
         """Start indices of `count` random segments from the whole buffer."""
         return rng.choice(self.valid_starts(length), size=count)
 
+    def sample_pairs(
+        self, count: int, length: int, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Start indices of `count` random pairs of segments from the whole buffer, the two
+        segments of each pair different (a segment compared with itself tells nothing and
+        would show a person the same clip twice). Empty when fewer than two segments fit."""
+        valid = self.valid_starts(length)
+        if len(valid) < 2:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        starts = rng.choice(valid, size=2 * count)
+        first, second = starts[:count], starts[count:]
+        while (same := first == second).any():  # redraw only the collisions
+            second[same] = rng.choice(valid, size=int(same.sum()))
+        return first, second
+
     def segment_arrays(self, starts: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
         """Observations (M, length, obs_dim) and actions (M, length, A) of segments."""
         idx = np.asarray(starts)[:, None] + np.arange(length)[None, :]

@@ -107,9 +107,10 @@ def propose_queries(
     top `count` by `method` (`select_queries`), as numbered `QueryPair`s."""
     length = query.segment_length
     candidates = count * query.candidates_per_query
-    starts = buffer.sample_segments(2 * candidates, length, rng)
-    first, second = starts[:candidates], starts[candidates:]
-    returns = returns_of(starts, length)
+    first, second = buffer.sample_pairs(candidates, length, rng)
+    if len(first) == 0:
+        return []
+    returns = returns_of(np.concatenate([first, second]), length)
     r0, r1 = returns[:, :candidates], returns[:, candidates:]
     chosen, scores = select_queries(method, r0, r1, count, rng, query.promise_weight)
     spread = disagreement_score(preference_probabilities(r0, r1)).numpy()

@@ -2,12 +2,14 @@ import numpy as np
 import pytest
 import torch
 
+from agent.core.buffer import ReplayBuffer
 from agent.core.queries import (
     disagreement_score,
     entropy_score,
     optimistic_score,
     select_queries,
 )
+from agent.envs.types import EpisodeContext, OracleFeedback, StepResult
 
 
 @pytest.fixture
@@ -74,3 +76,18 @@ def test_k_larger_than_candidates_returns_all(returns):
     r0, r1 = returns
     chosen, _ = select_queries("entropy", r0[:, :5], r1[:, :5], k=10, rng=np.random.default_rng(0))
     assert sorted(chosen.tolist()) == [0, 1, 2, 3, 4]
+
+
+def test_a_segment_is_never_paired_with_itself():
+    buffer = ReplayBuffer(13, 2, 1, 1)
+    for _ in range(13):  # one episode: 4 segments of length 10 fit
+        result = StepResult(np.zeros(2), False, 1, np.zeros(1), OracleFeedback(0.0, False))
+        buffer.add(np.zeros(2), np.zeros(1), result, 0, EpisodeContext(0))
+    first, second = buffer.sample_pairs(2000, 10, np.random.default_rng(0))
+    assert len(first) == len(second) == 2000 and not (first == second).any()
+    # otherwise uniform: every ordered pair of different segments is drawn
+    assert set(zip(first.tolist(), second.tolist(), strict=True)) == {
+        (a, b) for a in range(4) for b in range(4) if a != b
+    }
+    # one segment fits: no pair can be made
+    assert len(buffer.sample_pairs(5, 13, np.random.default_rng(0))[0]) == 0

@@ -148,3 +148,34 @@ def test_branch_refuses_what_is_not_a_checkpoint_or_an_occupied_folder(tmp_path)
     with pytest.raises(ConfigError, match="already holds a run"):
         branch(tmp_path / "a" / "checkpoint", tmp_path / "a")
     assert branch(tmp_path / "a" / "checkpoint", tmp_path / "b") == 400  # metrics beside it
+
+
+class _LosingUploads(TeacherFeedback):
+    """A remote source that could not store the first round's first five pairs: it never
+    answers them and says so in `not_stored`, as `HttpFeedback` does."""
+
+    remote = True
+
+    def __init__(self, teacher):
+        super().__init__(teacher)
+        self.not_stored: set[int] = set()
+        self.retired: list[list[int]] = []
+
+    def submit(self, pairs, buffer):
+        lost = [p for p in pairs if p.query_id < 5]
+        self.not_stored.update(p.query_id for p in lost)
+        super().submit([p for p in pairs if p not in lost], buffer)
+
+    def retire(self, query_ids):
+        self.retired.append(list(query_ids))
+        return list(query_ids)
+
+
+def test_pairs_the_source_could_not_store_are_withdrawn_at_the_next_round(tmp_path):
+    feedback = _LosingUploads(make_teacher("oracle", seed=0))
+    config = _short_config(stale_rounds=10, uninformative_fraction=0.0)  # neither rule fires
+    trainer = Trainer(config, tmp_path, feedback)
+    summary = trainer.run()
+    assert feedback.retired[0] == [0, 1, 2, 3, 4]  # at the second round
+    # their budget was asked anew and answered: the whole budget labelled, from 35 queries
+    assert summary["labels_used"] == 30 and trainer.state.next_query_id == 35
