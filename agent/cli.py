@@ -34,7 +34,13 @@ def _add_render_options(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_train_options(parser: argparse.ArgumentParser) -> None:
-    from agent.core.config import METHOD_PRESETS, QUERY_METHODS, SIZE_PRESETS, VALUE_TARGETS
+    from agent.core.config import (
+        METHOD_PRESETS,
+        QUERY_METHODS,
+        REWARD_AFTER_SWITCH,
+        SIZE_PRESETS,
+        VALUE_TARGETS,
+    )
 
     parser.add_argument("--task", default="door-close-v3")
     parser.add_argument("--method", default="ubp2", help=f"one of: {', '.join(METHOD_PRESETS)}")
@@ -82,6 +88,12 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         "--value-targets",
         choices=VALUE_TARGETS,
         help="TD targets of the Q members: one shared (default) or one per reward member",
+    )
+    ablations.add_argument(
+        "--reward-after-switch",
+        choices=REWARD_AFTER_SWITCH,
+        help="TD reward once the budget is spent: the live reward heads (follow, default) or "
+        "a copy frozen at the switch",
     )
     parser.add_argument("--no-compile", action="store_true", help="do not torch.compile")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -203,6 +215,8 @@ def _train_config(args: argparse.Namespace):
     optim = config.optim
     if args.value_targets is not None:
         optim = replace(optim, value_targets=args.value_targets)
+    if args.reward_after_switch is not None:
+        optim = replace(optim, reward_after_switch=args.reward_after_switch)
     if args.reward_logit_penalty is not None:
         optim = replace(optim, reward_logit_penalty=args.reward_logit_penalty)
     return replace(config, bonus=bonus, planner=planner, query=query_cfg, optim=optim).validate()

@@ -287,8 +287,13 @@ class Trainer:
         if s.planning and self.budget.spent:
             s.planning = False
             s.switch_env_step = s.env_step
+            self._freeze_reward()
             log.info("preference budget spent at env step %d: acting with the policy", s.env_step)
         return asked
+
+    def _freeze_reward(self) -> None:
+        if hasattr(self.agent, "freeze_reward"):  # UBP2/MBP; the baselines' reward is on (s, a)
+            self.agent.freeze_reward()
 
     def _tell_budget(self) -> None:
         total = self.budget.total
@@ -434,6 +439,8 @@ class Trainer:
         self.agent.load_state_dict(torch.load(folder / "agent.pt", weights_only=False))
         self.buffer.load(folder / "buffer.npz")
         self._tell_budget()
+        if not self.state.planning:  # a checkpoint past the switch from before the frozen copy
+            self._freeze_reward()
         for _ in range(self.state.episode):  # replay the goal sequence to where it stopped
             self.env.reset()
         if hasattr(self.feedback, "resubmit"):

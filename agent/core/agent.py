@@ -113,13 +113,16 @@ def joint_loss(
     pair_actions: torch.Tensor | None = None,
     target: torch.Tensor | None = None,
     counts: torch.Tensor | None = None,
+    reward_model: WorldModel | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """The world model's joint loss on sequences obs (H+1, B, D), actions (H, B, A): latent
     consistency of every dynamics member, TD of every Q member on the ensemble-mean predicted
     reward (target: min of the two target members `pick`; plus each member's offset with
     `value_targets="per_member"`), and the BT loss on labelled pairs
-    when given. Returns the total, its parts (3,), the rolled-out latents (H+1, B, L) and the
-    pairs' member returns, both detached. A pure function of tensors, so it can be compiled."""
+    when given. `reward_model` (encoder and reward heads frozen at the budget switch), when
+    given, gives the TD target's reward from the observations instead of the live model.
+    Returns the total, its parts (3,), the rolled-out latents (H+1, B, L) and the pairs'
+    member returns, both detached. A pure function of tensors, so it can be compiled."""
     horizon, batch = actions.shape[0], obs.shape[1]
     with torch.no_grad():
         next_z = model.encode(obs[1:].reshape(-1, obs.shape[-1])).view(horizon, batch, -1)
@@ -137,7 +140,12 @@ def joint_loss(
     with torch.no_grad():
         encoded = torch.cat([z0.detach()[None], next_z[:-1]])  # (H, B, L)
         flat_a = actions.reshape(-1, actions.shape[-1])
-        member_rewards = model.reward(encoded.reshape(-1, encoded.shape[-1]), flat_a).float()
+        if reward_model is None:
+            member_rewards = model.reward(encoded.reshape(-1, encoded.shape[-1]), flat_a)
+        else:
+            frozen_z = reward_model.encode(obs[:-1].reshape(-1, obs.shape[-1]))
+            member_rewards = reward_model.reward(frozen_z, flat_a)
+        member_rewards = member_rewards.float()
         reward = member_rewards.mean(0)
         flat_next = next_z.reshape(-1, next_z.shape[-1])
         next_q = model.Q(flat_next, model.pi(flat_next)[0], target=True).float()
@@ -211,6 +219,9 @@ class UBP2Agent:
         self.labels = LabelledPairs(config.model.reward_members, seed + 1)
         self.q_scale = RunningScale()
         self.last_betas = self.tuner.betas()
+        self.frozen_reward: WorldModel | None = None
+        """With `reward_after_switch='frozen'`: the encoder and reward heads as they were at
+        the budget switch (`freeze_reward`), for the TD target and `reward_accuracy`."""
         # The update's forward and backward are compiled as two graphs (fixed shapes: one for
         # each pair-batch size seen, at most 17); 1.15-1.4x faster on CPU (docs/benchmarks.md).
         compiled = config.optim.compile
@@ -241,6 +252,12 @@ class UBP2Agent:
         """The trainer's news of the preference budget: the fraction not yet asked."""
         self.tuner.set_budget_left(fraction)
         self.last_betas = self.tuner.betas()
+
+    def freeze_reward(self) -> None:
+        """The trainer's news that the budget is spent (also after resuming past it): with
+        `reward_after_switch='frozen'`, keep the reward from now on as it is now."""
+        if self.config.optim.reward_after_switch == "frozen" and self.frozen_reward is None:
+            self.frozen_reward = copy.deepcopy(self.model).requires_grad_(False)
 
     def eval_action(self, obs: np.ndarray, planning: bool) -> np.ndarray:
         """What evaluation episodes do: plan with every β = 0 and no noise while the agent
@@ -310,6 +327,7 @@ class UBP2Agent:
                 o,
                 c.model.dynamics_members,
                 *pairs,
+                reward_model=self.frozen_reward,
             )
         self.optim.zero_grad(set_to_none=True)
         total.backward()
@@ -387,15 +405,15 @@ class UBP2Agent:
     def segment_returns(
         self, buffer: ReplayBuffer, starts: np.ndarray, length: int
     ) -> torch.Tensor:
-        """Predicted return of each member for segments at `starts`: (K_r, M)."""
+        """Predicted return of each member for segments at `starts`: (K_r, M), from the
+        frozen reward once there is one."""
+        model = self.model if self.frozen_reward is None else self.frozen_reward
         out = []
         for begin in range(0, len(starts), 512):
             obs, actions = buffer.segment_arrays(starts[begin : begin + 512], length)
             with autocast(self.config.model.bf16):
                 out.append(
-                    segment_member_returns(
-                        self.model, torch.as_tensor(obs), torch.as_tensor(actions)
-                    )
+                    segment_member_returns(model, torch.as_tensor(obs), torch.as_tensor(actions))
                 )
         return torch.cat(out, dim=1) if out else torch.zeros(self.config.model.reward_members, 0)
 
@@ -432,6 +450,9 @@ class UBP2Agent:
             "q_scale": (self.q_scale.value, self.q_scale.initialised),
             "rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
+            "frozen_reward": None
+            if self.frozen_reward is None
+            else self.frozen_reward.state_dict(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -446,6 +467,10 @@ class UBP2Agent:
         self.q_scale.value, self.q_scale.initialised = state["q_scale"]
         self.rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
+        self.frozen_reward = None
+        if state.get("frozen_reward") is not None:  # checkpoints before it have no such key
+            self.frozen_reward = copy.deepcopy(self.model).requires_grad_(False)
+            self.frozen_reward.load_state_dict(state["frozen_reward"])
 
     @property
     def betas(self) -> Betas:

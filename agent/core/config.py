@@ -16,6 +16,7 @@ from agent.errors import ConfigError, unknown_choice
 QueryMethod = Literal["optimistic", "uniform", "disagreement", "entropy"]
 QUERY_METHODS: tuple[str, ...] = ("optimistic", "uniform", "disagreement", "entropy")
 VALUE_TARGETS: tuple[str, ...] = ("shared", "per_member")
+REWARD_AFTER_SWITCH: tuple[str, ...] = ("follow", "frozen")
 
 
 @dataclass(frozen=True)
@@ -156,6 +157,11 @@ class OptimConfig:
     ensemble mean and its own target's deviation from the target mean, so the members' mean
     target is unchanged while their spread carries the reward members' disagreement over the
     long run (docs/algorithm.md)."""
+    reward_after_switch: Literal["follow", "frozen"] = "follow"
+    """What gives the TD target its reward once the budget is spent. 'follow': the live reward
+    heads on the live encoder, kept on the labels by the BT term as the encoder moves. 'frozen':
+    a copy of the encoder and reward heads taken at the switch (the reward that was measured
+    against the teacher), so the value is learned against a reward that no longer drifts."""
     compile: bool = True
     """torch.compile the joint and policy losses of the update, forward and backward (1.15-1.4x
     faster on CPU, benchmarks/plan_speed.py; about a minute of compiling at the first updates)."""
@@ -267,6 +273,10 @@ class AgentConfig:
     def validate(self) -> AgentConfig:
         if self.query.method not in QUERY_METHODS:
             raise unknown_choice("query method", self.query.method, QUERY_METHODS)
+        if self.optim.reward_after_switch not in REWARD_AFTER_SWITCH:
+            raise unknown_choice(
+                "reward after the switch", self.optim.reward_after_switch, REWARD_AFTER_SWITCH
+            )
         if self.optim.value_targets not in VALUE_TARGETS:
             raise unknown_choice("value targets", self.optim.value_targets, VALUE_TARGETS)
         if self.planner.elites > self.planner.samples + self.planner.policy_trajectories:

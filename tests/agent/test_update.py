@@ -153,3 +153,47 @@ def test_the_logit_penalty_keeps_the_reward_members_off_the_tanh_ceiling():
     held_logit, held_accuracy = _labelled_logits_after_fitting(0.1)
     assert free_accuracy > 0.9 and held_accuracy > 0.9  # both still fit the labels...
     assert free_logit > 3.0 > held_logit  # ...but only the penalised members stay unsaturated
+
+
+def test_a_reward_frozen_at_the_switch_gives_the_td_reward_and_survives_updates_and_resume():
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    agent.freeze_reward()
+    assert agent.frozen_reward is None  # the default, 'follow': the live heads go on
+    frozen_config = replace(
+        agent.config, optim=replace(agent.config.optim, reward_after_switch="frozen")
+    )
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    agent.config = frozen_config
+    # the TD target's reward comes from the frozen copy: equal to the live one at the switch...
+    o, starts = agent.config.optim, np.arange(0, 400, 20)
+    obs, actions = (
+        torch.as_tensor(x) for x in buffer.sample_sequences(16, 3, np.random.default_rng(1))
+    )
+
+    def parts(reward_model=None):
+        torch.manual_seed(0)  # the same policy noise in the target each time
+        args = (agent.model, obs, actions, torch.tensor([0, 2]), o, 3)
+        return agent_module.joint_loss(*args, reward_model=reward_model)[1]
+
+    live = parts()
+    agent.freeze_reward()
+    assert torch.allclose(parts(agent.frozen_reward), live)
+    shifted = agent_module.copy.deepcopy(agent.frozen_reward)
+    with torch.no_grad():
+        for p in shifted._reward.parameters():
+            p.add_(0.5)
+    assert not torch.allclose(parts(shifted)[1], live[1])
+    # ...and stays put while the live model learns on
+    at_switch = agent.segment_returns(buffer, starts, 10)
+    live_before = [p.clone() for p in agent.model._reward.parameters()]
+    for _ in range(3):
+        agent.update(buffer)
+    assert any(
+        not torch.equal(a, b)
+        for a, b in zip(live_before, agent.model._reward.parameters(), strict=True)
+    )
+    assert torch.equal(agent.segment_returns(buffer, starts, 10), at_switch)
+    resumed, _ = _agent_and_buffer(compile_update=False)
+    resumed.config = frozen_config
+    resumed.load_state_dict(agent.state_dict())
+    assert torch.equal(resumed.segment_returns(buffer, starts, 10), at_switch)
