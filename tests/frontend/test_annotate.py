@@ -227,7 +227,7 @@ def test_reload_keeps_the_pair_and_the_unsent_answer(site, page):
     open_annotator(page, site, token, exp["id"])
     first = wait_pair(page, next_ready=True)
     page.reload()  # signed in still (sessionStorage), and the same pair again
-    assert wait_pair(page)["pairId"] == first["pairId"]
+    assert wait_pair(page, next_ready=True)["pairId"] == first["pairId"]
 
     tries = []
 
@@ -236,8 +236,16 @@ def test_reload_keeps_the_pair_and_the_unsent_answer(site, page):
         route.abort("connectionrefused")
 
     page.route("**/api/annotator/labels", refuse)
+    page.wait_for_timeout(150)
     page.keyboard.press("ArrowRight")
-    page.wait_for_function("!window.ubp2.now().online", timeout=10_000)
+    try:
+        page.wait_for_function(
+            "window.ubp2.now().pending === 1 && !window.ubp2.now().online", timeout=10_000
+        )
+    except Exception as exc:
+        state = page.evaluate("window.ubp2.now()")
+        notice = page.inner_text("body")[-300:]
+        raise AssertionError(f"{len(tries)} tries; the page says {state}; {notice!r}") from exc
     while len(tries) < 3:  # after the third failure the page waits 1 s before trying again
         page.wait_for_timeout(50)
     page.keyboard.press("u")  # not sent yet: taken back from the queue
