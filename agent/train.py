@@ -362,10 +362,10 @@ class Trainer:
     def _reward_accuracy(self) -> float:
         """Agreement with the true reward on random buffer pairs never shown to the teacher."""
         r, length = self.config.run, self.config.query.segment_length
-        if len(self.buffer.valid_starts(length)) < 2:
-            return math.nan
         rng = np.random.default_rng(r.seed + 99 + self.state.evals)
         first, second = self.buffer.sample_pairs(r.accuracy_pairs, length, rng)
+        if len(first) == 0:  # fewer than two segments fit yet
+            return math.nan
         asked = set(zip(self.agent.labels.first, self.agent.labels.second, strict=True))
         keep = np.array(
             [

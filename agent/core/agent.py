@@ -138,9 +138,9 @@ def joint_loss(
         rolled.append(members.mean(0))
     zs = torch.stack(rolled)  # (H + 1, B, L)
     with torch.no_grad():
-        encoded = torch.cat([z0.detach()[None], next_z[:-1]])  # (H, B, L)
         flat_a = actions.reshape(-1, actions.shape[-1])
         if reward_model is None:
+            encoded = torch.cat([z0.detach()[None], next_z[:-1]])  # (H, B, L)
             member_rewards = model.reward(encoded.reshape(-1, encoded.shape[-1]), flat_a)
         else:
             frozen_z = reward_model.encode(obs[:-1].reshape(-1, obs.shape[-1]))

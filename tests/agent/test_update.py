@@ -1,6 +1,7 @@
 """The joint update: its compiled form (the default for real runs) computes what the eager one
 does, and one update trains every part it should."""
 
+import copy
 from dataclasses import replace
 
 import numpy as np
@@ -178,7 +179,7 @@ def test_a_reward_frozen_at_the_switch_gives_the_td_reward_and_survives_updates_
     live = parts()
     agent.freeze_reward()
     assert torch.allclose(parts(agent.frozen_reward), live)
-    shifted = agent_module.copy.deepcopy(agent.frozen_reward)
+    shifted = copy.deepcopy(agent.frozen_reward)
     with torch.no_grad():
         for p in shifted._reward.parameters():
             p.add_(0.5)
