@@ -54,8 +54,8 @@ class ServiceError(Exception):
 
 
 class IdenticalClipsError(Exception):
-    """The two segments of a pair rendered to byte-identical clips (e.g. a robot at rest at the
-    same pose): a person could only answer "equal", so the pair is not uploaded."""
+    """The two segments of a pair rendered to the same frames (e.g. a robot at rest at the same
+    pose): a person could only answer "equal", so the pair is not uploaded."""
 
 
 class ServiceClient:
@@ -153,21 +153,17 @@ def _render_worker(server, token, experiment_id, task, seed, render, jobs, resul
         while (job := jobs.get()) is not None:
             try:
                 segments = (job.first, job.second)
-                infos = [
-                    encode_clip(
-                        renderer.render(seg.context, seg.snapshots),
-                        Path(tmp) / f"{job.key}-{i}{config.suffix}",
-                        config,
-                    )
-                    for i, seg in enumerate(segments)
-                ]
-                if infos[0].sha256 == infos[1].sha256:
-                    for info in infos:
-                        info.path.unlink()
+                frames = [renderer.render(seg.context, seg.snapshots) for seg in segments]
+                # compared as pixels, not as files: encoded bytes are not stable across runs
+                if np.array_equal(frames[0], frames[1]):
                     raise IdenticalClipsError(
-                        "both segments render to the same clip; not asked (withdrawn at the "
+                        "both segments render to the same frames; not asked (withdrawn at the "
                         "next round)"
                     )
+                infos = [
+                    encode_clip(f, Path(tmp) / f"{job.key}-{i}{config.suffix}", config)
+                    for i, f in enumerate(frames)
+                ]
                 clip_ids = []
                 for seg, info in zip(segments, infos, strict=True):
                     meta = dict(
