@@ -332,6 +332,17 @@ def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:
 def _plot(
     per_task: dict[str, dict[str, Curve | None]], overall: dict[str, Curve | None], path: Path
 ) -> None:
+    import matplotlib.pyplot as plt
+
+    fig = _figure(per_task, overall)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _figure(per_task: dict[str, dict[str, Curve | None]], overall: dict[str, Curve | None]):
+    """One panel per task (after an all-tasks panel when one exists); a method has one colour
+    in every panel, whichever methods a panel lacks."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -340,6 +351,9 @@ def _plot(
     panels = list(per_task.items())
     if any(overall.values()):
         panels = [("all tasks", overall), *panels]
+    labels = sorted({label for _, curves in panels for label in curves}, key=_method_key)
+    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colour = {label: cycle[i % len(cycle)] for i, label in enumerate(labels)}
     fig, axes = plt.subplots(
         1, len(panels), figsize=(4.6 * len(panels), 3.6), squeeze=False, sharey=True
     )
@@ -347,8 +361,8 @@ def _plot(
         for label, c in curves.items():
             if c is None:
                 continue
-            (line,) = ax.plot(c.steps, c.iqm, label=f"{label} ({c.runs})")
-            ax.fill_between(c.steps, c.lower, c.upper, alpha=0.18, color=line.get_color())
+            ax.plot(c.steps, c.iqm, label=f"{label} ({c.runs})", color=colour[label])
+            ax.fill_between(c.steps, c.lower, c.upper, alpha=0.18, color=colour[label])
         ax.set_title(title)
         ax.set_xlabel("environment steps")
         ax.set_ylim(-0.05, 1.05)
@@ -356,9 +370,7 @@ def _plot(
         ax.legend(fontsize=8)
     axes[0][0].set_ylabel("IQM evaluation success")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
 def write_docs_section(doc: Path, command: str, text: str, name: str = SECTION) -> None:

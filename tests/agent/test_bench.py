@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from agent.bench.grid import Grid, Job, run_local
-from agent.bench.report import build, load
+from agent.bench.report import Curve, _figure, build, load
 from agent.bench.stats import iqm, mean_ranks, stratified_bootstrap_ci
 from agent.cli import main
 from agent.train import METRIC_FIELDS
@@ -145,6 +145,27 @@ def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
     assert any("window-close-v3: mbp is above UBP2 at 100,000" in line for line in lines)
     assert plot.exists() and plot.stat().st_size > 10_000
     assert lines[-3] == "| door-close-v3 | ubp2 | 3 | 30,000 | 10k: 0.00, 20k: 0.50, 30k: 1.00 |"
+
+
+def test_a_method_keeps_its_colour_in_every_panel():
+    def curve(value):
+        return Curve([10_000, 20_000], np.full(2, value), np.zeros(2), np.ones(2), 3)
+
+    per_task = {
+        "door-close-v3": {"ubp2": curve(0.5), "mbp": curve(0.4), "pebble": curve(0.9)},
+        "window-close-v3": {"ubp2": curve(0.6), "pebble": curve(0.3)},  # no mbp here
+    }
+    overall = {"ubp2": curve(0.55), "mbp": None, "pebble": curve(0.6)}
+    fig = _figure(per_task, overall)
+    colours = [
+        {line.get_label().split()[0]: line.get_color() for line in ax.get_lines()}
+        for ax in fig.axes
+    ]
+    both = ["pebble", "ubp2"]
+    assert [sorted(c) for c in colours] == [both, ["mbp", *both], both]
+    for method in ("ubp2", "pebble"):
+        assert len({c[method] for c in colours}) == 1, (method, colours)
+    assert len(set(colours[1].values())) == 3  # and the methods are told apart
 
 
 def test_report_cli_writes_its_docs_section(tmp_path):
