@@ -258,6 +258,7 @@ def build(
         ]
         for r in sorted(running, key=lambda r: (r.task, _method_key(r.label), r.seed)):
             evals = ", ".join(f"{s // 1000}k: {v:.2f}" for s, v in sorted(r.evals.items()))
+            evals = evals or "none yet"
             lines.append(f"| {r.task} | {r.label} | {r.seed} | {r.env_steps:,} | {evals} |")
     if plot is not None:
         _plot(per_task, overall, plot)

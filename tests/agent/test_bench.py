@@ -123,6 +123,7 @@ def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
         _fake_run(results, "window-close-v3", "mbp", seed, [1.0] * 10)
     # a fourth seed still running stays out of the curves (it would cut them at 30k)
     _fake_run(results, "door-close-v3", "ubp2", 3, [0.0, 0.5, 1.0], finished=False)
+    _fake_run(results, "door-close-v3", "mbp", 3, [], finished=False)  # just started
     plot = tmp_path / "img" / "learning.png"
     text = build(results, plot, reps=300)
     lines = text.splitlines()
@@ -144,7 +145,8 @@ def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
     assert overall.split("|")[-2].strip().startswith("0.25")
     assert any("window-close-v3: mbp is above UBP2 at 100,000" in line for line in lines)
     assert plot.exists() and plot.stat().st_size > 10_000
-    assert lines[-3] == "| door-close-v3 | ubp2 | 3 | 30,000 | 10k: 0.00, 20k: 0.50, 30k: 1.00 |"
+    assert lines[-4] == "| door-close-v3 | ubp2 | 3 | 30,000 | 10k: 0.00, 20k: 0.50, 30k: 1.00 |"
+    assert lines[-3] == "| door-close-v3 | mbp | 3 | 6,000 | none yet |"
 
 
 def test_a_method_keeps_its_colour_in_every_panel():
