@@ -3,7 +3,9 @@
 For each task and method: IQM evaluation success over seeds against environment steps with
 95% stratified-bootstrap CIs (`agent.bench.stats`), a table at fixed steps, the mean rank per
 task, reward accuracy, the budget-switch step and wall-clock hours per 10k environment steps.
-Across tasks, the same IQM over every (seed, task) of the methods that ran on all of them.
+Across tasks, the same IQM over every (seed, task) of the methods that ran on all of them;
+while a task is incomplete, also over the tasks on which every method has finished all its
+seeds, so that a new task's first runs do not hide the comparison on the finished ones.
 """
 
 from __future__ import annotations
@@ -229,22 +231,26 @@ def build(
             groups = [data.select(task, label) for task in tasks]
             if all(groups):
                 overall[label] = curve(groups, reps)
-        if any(overall.values()):
-            lines += [
-                "",
-                f"All {len(tasks)} tasks together (IQM over every seed × task, bootstrap "
-                "stratified by task):",
-                "",
-                "| method | runs | @ 20k | @ 50k | @ 100k |",
-                "|---|---:|---|---|---|",
-            ]
-            for label, c in overall.items():
-                if c is not None:
-                    lines.append(
-                        f"| {label} | {c.runs}×{len(tasks)} "
-                        + "".join(f"| {_at(c, s)} " for s in FIXED_STEPS)
-                        + "|"
-                    )
+        lines += _overall_table(
+            overall,
+            len(tasks),
+            f"All {len(tasks)} tasks together (IQM over every seed × task, bootstrap "
+            "stratified by task):",
+        )
+    # While a task is incomplete the table above loses methods and seeds; this one compares
+    # every method, with all its seeds, on the tasks where all of them have finished.
+    complete, full = _complete_tasks(data)
+    finished: dict[str, Curve | None] = {}
+    if len(complete) > 1 and (complete != tasks or len(overall) < len(full)):
+        finished = {
+            label: curve([data.select(task, label) for task in complete], reps) for label in full
+        }
+        lines += _overall_table(
+            finished,
+            len(complete),
+            f"The {len(complete)} tasks on which every method has finished all its seeds "
+            f"({', '.join(complete)}), together:",
+        )
     lines += ["", *_where_ubp2_lost(per_task)]
     if reevaluated is not None and reevaluated.is_dir():
         lines += _reevaluated_table(reevaluated, reps)
@@ -261,9 +267,34 @@ def build(
             evals = evals or "none yet"
             lines.append(f"| {r.task} | {r.label} | {r.seed} | {r.env_steps:,} | {evals} |")
     if plot is not None:
-        _plot(per_task, overall, plot)
+        _plot(per_task, overall, plot, finished)
         lines += ["", f"![IQM success against environment steps](img/{plot.name})"]
     return "\n".join(lines)
+
+
+def _complete_tasks(data: Results) -> tuple[list[str], list[str]]:
+    """The tasks on which every oracle-teacher method has as many finished seeds as on its
+    best-covered task, and those methods. Teacher variants (`method@teacher`) are left out:
+    each is run on one task, beside the methods it varies."""
+    labels = [label for label in data.labels() if "@" not in label]
+    seeds = {label: max(len(data.select(t, label)) for t in data.tasks()) for label in labels}
+    complete = [
+        task
+        for task in data.tasks()
+        if labels and all(len(data.select(task, label)) == seeds[label] for label in labels)
+    ]
+    return complete, labels
+
+
+def _overall_table(curves: dict[str, Curve | None], tasks: int, title: str) -> list[str]:
+    if not any(curves.values()):
+        return []
+    lines = ["", title, "", "| method | runs | @ 20k | @ 50k | @ 100k |", "|---|---:|---|---|---|"]
+    for label, c in curves.items():
+        if c is not None:
+            cells = "".join(f"| {_at(c, s)} " for s in FIXED_STEPS)
+            lines.append(f"| {label} | {c.runs}×{tasks} {cells}|")
+    return lines
 
 
 def _reevaluated_table(folder: Path, reps: int) -> list[str]:
@@ -331,25 +362,34 @@ def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:
 
 
 def _plot(
-    per_task: dict[str, dict[str, Curve | None]], overall: dict[str, Curve | None], path: Path
+    per_task: dict[str, dict[str, Curve | None]],
+    overall: dict[str, Curve | None],
+    path: Path,
+    finished: dict[str, Curve | None] | None = None,
 ) -> None:
     import matplotlib.pyplot as plt
 
-    fig = _figure(per_task, overall)
+    fig = _figure(per_task, overall, finished)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def _figure(per_task: dict[str, dict[str, Curve | None]], overall: dict[str, Curve | None]):
-    """One panel per task (after an all-tasks panel when one exists); a method has one colour
-    in every panel, whichever methods a panel lacks."""
+def _figure(
+    per_task: dict[str, dict[str, Curve | None]],
+    overall: dict[str, Curve | None],
+    finished: dict[str, Curve | None] | None = None,
+):
+    """One panel per task, after an all-tasks panel and a finished-tasks panel when they
+    exist; a method has one colour in every panel, whichever methods a panel lacks."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     panels = list(per_task.items())
+    if finished and any(finished.values()):
+        panels = [("tasks every method finished", finished), *panels]
     if any(overall.values()):
         panels = [("all tasks", overall), *panels]
     labels = sorted({label for _, curves in panels for label in curves}, key=_method_key)

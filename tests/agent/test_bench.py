@@ -144,9 +144,38 @@ def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
     overall = next(line for line in lines if line.startswith("| ubp2 | 3×2 "))
     assert overall.split("|")[-2].strip().startswith("0.25")
     assert any("window-close-v3: mbp is above UBP2 at 100,000" in line for line in lines)
+    assert not any("every method has finished all its seeds" in line for line in lines)
     assert plot.exists() and plot.stat().st_size > 10_000
     assert lines[-4] == "| door-close-v3 | ubp2 | 3 | 30,000 | 10k: 0.00, 20k: 0.50, 30k: 1.00 |"
     assert lines[-3] == "| door-close-v3 | mbp | 3 | 6,000 | none yet |"
+
+
+def test_an_incomplete_task_keeps_the_comparison_on_the_finished_ones(tmp_path):
+    results = tmp_path / "results"
+    for seed in range(3):
+        for task in ("door-close-v3", "window-close-v3"):
+            _fake_run(results, task, "ubp2", seed, [1.0] * 10)
+            _fake_run(results, task, "mbp", seed, [0.0] * 9 + [seed / 2])
+    _fake_run(results, "door-open-v3", "ubp2", 0, [0.0] * 10)  # the new task's first run
+    _fake_run(results, "door-close-v3", "mbp@mistake", 0, [1.0] * 10)  # a teacher variant
+    lines = build(results, None, reps=300).splitlines()
+    first = lines.index(
+        "All 3 tasks together (IQM over every seed × task, bootstrap stratified by task):"
+    )
+    title = (
+        "The 2 tasks on which every method has finished all its seeds "
+        "(door-close-v3, window-close-v3), together:"
+    )
+    second = lines.index(title)
+    # over all three tasks only ubp2 ran everywhere, and only with seed 0: 1, 1, 0
+    assert [line.split("|")[1:3] for line in lines[first + 4 : second - 1]] == [[" ubp2 ", " 1×3 "]]
+    assert lines[first + 4].split("|")[-2].strip().startswith("0.67")
+    rows = {line.split("|")[1].strip(): line for line in lines[second + 4 : second + 6]}
+    assert set(rows) == {"ubp2", "mbp"}
+    assert rows["ubp2"].startswith("| ubp2 | 3×2 ") and "| 1.00 [1.00, 1.00] |" in rows["ubp2"]
+    # mbp at 100k: 0, 0.5, 1 on both tasks -> IQM of the middle four of six = 0.5
+    assert rows["mbp"].startswith("| mbp | 3×2 ")
+    assert rows["mbp"].split("|")[-2].strip().startswith("0.50")
 
 
 def test_a_method_keeps_its_colour_in_every_panel():
@@ -158,16 +187,22 @@ def test_a_method_keeps_its_colour_in_every_panel():
         "window-close-v3": {"ubp2": curve(0.6), "pebble": curve(0.3)},  # no mbp here
     }
     overall = {"ubp2": curve(0.55), "mbp": None, "pebble": curve(0.6)}
-    fig = _figure(per_task, overall)
+    finished = {"ubp2": curve(0.7), "mbp": curve(0.2), "pebble": curve(0.6)}
+    fig = _figure(per_task, overall, finished)
+    assert [ax.get_title() for ax in fig.axes] == [
+        "all tasks",
+        "tasks every method finished",
+        *per_task,
+    ]
     colours = [
         {line.get_label().split()[0]: line.get_color() for line in ax.get_lines()}
         for ax in fig.axes
     ]
     both = ["pebble", "ubp2"]
-    assert [sorted(c) for c in colours] == [both, ["mbp", *both], both]
-    for method in ("ubp2", "pebble"):
-        assert len({c[method] for c in colours}) == 1, (method, colours)
-    assert len(set(colours[1].values())) == 3  # and the methods are told apart
+    assert [sorted(c) for c in colours] == [both, ["mbp", *both], ["mbp", *both], both]
+    for method in ("ubp2", "mbp", "pebble"):
+        assert len({c[method] for c in colours if method in c}) == 1, (method, colours)
+    assert len(set(colours[2].values())) == 3  # and the methods are told apart
 
 
 def test_report_cli_writes_its_docs_section(tmp_path):
