@@ -201,22 +201,28 @@ def build(
             cells.append(f"{np.mean(switch):,.0f}" if switch else "–")
             cells.append(f"{np.mean(wall):.2f}" if wall else "–")
             lines.append("| " + " | ".join(cells) + " |")
-    # Mean rank: each task ranks the methods by IQM at the last step all of them reached.
+    # Mean rank: each task ranks the methods by IQM at the last step all of them reached,
+    # methods taught by one teacher against each other (a noisy teacher is another condition).
     rank_table: dict[str, dict[str, float]] = {}
     for task in tasks:
-        curves = {k: v for k, v in per_task[task].items() if v is not None}
-        if len(curves) < 2:
-            continue
-        common = sorted(set.intersection(*(set(c.steps) for c in curves.values())))
-        if common:
-            last = common[-1]
-            rank_table[task] = {k: float(c.iqm[c.steps.index(last)]) for k, c in curves.items()}
+        for teacher in sorted({_teacher(k) for k in per_task[task]}):
+            curves = {
+                k: v for k, v in per_task[task].items() if v is not None and _teacher(k) == teacher
+            }
+            if len(curves) < 2:
+                continue
+            common = sorted(set.intersection(*(set(c.steps) for c in curves.values())))
+            if common:
+                last = common[-1]
+                rank_table[f"{task}@{teacher}"] = {
+                    k: float(c.iqm[c.steps.index(last)]) for k, c in curves.items()
+                }
     if rank_table:
         ranks = mean_ranks(rank_table)
         lines += [
             "",
             "Mean rank over tasks (1 = best; each task ranks by IQM success at the last "
-            "evaluation every method on it reached):",
+            "evaluation every method on it reached, among the methods with the same teacher):",
             "",
             "| method | mean rank | tasks |",
             "|---|---:|---:|",
@@ -333,15 +339,21 @@ def _reevaluated_table(folder: Path, reps: int) -> list[str]:
     return lines
 
 
+def _teacher(label: str) -> str:
+    """`pebble@mistake` -> `mistake`; a label without a teacher was taught by the oracle."""
+    return label.partition("@")[2]
+
+
 def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:
-    """One generated line per task where a method's final IQM is above UBP2's."""
+    """One generated line per task where a method's final IQM is above that of UBP2 with the
+    same teacher."""
     out, compared = [], 0
     for task, curves in per_task.items():
-        mine = curves.get("ubp2")
-        if mine is None:
-            continue
         for label, c in curves.items():
-            if label == "ubp2" or c is None:
+            teacher = _teacher(label)
+            ubp2 = f"ubp2@{teacher}" if teacher else "ubp2"
+            mine = curves.get(ubp2)
+            if label == ubp2 or c is None or mine is None:
                 continue
             common = sorted(set(mine.steps) & set(c.steps))
             if not common:
@@ -351,7 +363,7 @@ def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:
             ours, theirs = mine.iqm[mine.steps.index(s)], c.iqm[c.steps.index(s)]
             if theirs > ours:
                 out.append(
-                    f"- {task}: {label} is above UBP2 at {s:,} env steps "
+                    f"- {task}: {label} is above {ubp2.replace('ubp2', 'UBP2')} at {s:,} env steps "
                     f"({theirs:.2f} against {ours:.2f})."
                 )
     if not compared:

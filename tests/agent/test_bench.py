@@ -159,6 +159,18 @@ def test_an_incomplete_task_keeps_the_comparison_on_the_finished_ones(tmp_path):
     _fake_run(results, "door-open-v3", "ubp2", 0, [0.0] * 10)  # the new task's first run
     _fake_run(results, "door-close-v3", "mbp@mistake", 0, [1.0] * 10)  # a teacher variant
     lines = build(results, None, reps=300).splitlines()
+    # the variant is compared with UBP2 under its own teacher only, and there is none yet
+    assert not any("mbp@mistake" in line for line in lines if "above" in line)
+    assert "| mbp@mistake |" not in "\n".join(
+        lines[lines.index("| method | mean rank | tasks |") :]
+    )
+    _fake_run(results, "door-close-v3", "ubp2@mistake", 0, [0.0] * 10)
+    lines = build(results, None, reps=300).splitlines()
+    assert "- door-close-v3: mbp@mistake is above UBP2@mistake at 100,000 env steps " in "\n".join(
+        lines
+    )
+    ranks = lines[lines.index("| method | mean rank | tasks |") + 2 :]
+    assert "| mbp@mistake | 1.00 | 1 |" in ranks and "| ubp2@mistake | 2.00 | 1 |" in ranks
     first = lines.index(
         "All 3 tasks together (IQM over every seed × task, bootstrap stratified by task):"
     )
