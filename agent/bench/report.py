@@ -282,7 +282,7 @@ def _complete_tasks(data: Results) -> tuple[list[str], list[str]]:
     """The tasks on which every oracle-teacher method has as many finished seeds as on its
     best-covered task, and those methods. Teacher variants (`method@teacher`) are left out:
     each is run on one task, beside the methods it varies."""
-    labels = [label for label in data.labels() if "@" not in label]
+    labels = [label for label in data.labels() if not _teacher(label)]
     seeds = {label: max(len(data.select(t, label)) for t in data.tasks()) for label in labels}
     complete = [
         task
@@ -350,8 +350,8 @@ def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:
     out, compared = [], 0
     for task, curves in per_task.items():
         for label, c in curves.items():
-            teacher = _teacher(label)
-            ubp2 = f"ubp2@{teacher}" if teacher else "ubp2"
+            suffix = f"@{_teacher(label)}" if _teacher(label) else ""
+            ubp2 = f"ubp2{suffix}"
             mine = curves.get(ubp2)
             if label == ubp2 or c is None or mine is None:
                 continue
@@ -363,7 +363,7 @@ def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:
             ours, theirs = mine.iqm[mine.steps.index(s)], c.iqm[c.steps.index(s)]
             if theirs > ours:
                 out.append(
-                    f"- {task}: {label} is above {ubp2.replace('ubp2', 'UBP2')} at {s:,} env steps "
+                    f"- {task}: {label} is above UBP2{suffix} at {s:,} env steps "
                     f"({theirs:.2f} against {ours:.2f})."
                 )
     if not compared:
