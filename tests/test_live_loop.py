@@ -3,6 +3,7 @@ agent`, tiny settings on the toy task, real clips) and the scripted teacher (`ub
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -74,20 +75,26 @@ def _check_run(svc: Service, out: Path) -> dict:
     assert applied["labels"] == [i for i, e in stored if e == applied["experiment_id"]]
     assert len(set(applied["labels"])) == len(applied["labels"])
     assert 0 < len(applied["labels"]) <= BUDGET
-    summary = json.loads((out / "summary.json").read_text())
-    # 500 held-out oracle pairs, so chance is 0.50 ± 0.02. Which pairs get labelled, and
-    # when, depends on timing; with 60 labels, runs scored 0.69 to 0.83.
-    accuracy = summary["final_reward_accuracy"]
-    assert accuracy > 0.6, (accuracy, summary["labels_used"])
-    return summary
+    return json.loads((out / "summary.json").read_text())
 
 
 def test_agent_learns_from_the_teacher_through_the_service(loop):
     svc, tokens, tmp = loop
-    agent = _agent(svc, tmp / "run", tokens["agent"], env_steps=2000)
+    agent = _agent(svc, tmp / "run", tokens["agent"], env_steps=3000)
     assert agent.wait(timeout=400) == 0, (tmp / "agent.log").read_text()[-3000:]
     summary = _check_run(svc, tmp / "run")
     assert summary["labels_used"] > 30
+    # Agreement with the true reward on 500 held-out pairs. The untrained reward model
+    # already scores 0.70 on this task (its first evaluation, before any label); 2,000
+    # steps and 60 labels gave 0.69 to 0.83, depending on which pairs the timing let in;
+    # 3,000 steps and 100 labels gave 0.87 to 0.93.
+    evals = [
+        r for r in csv.DictReader((tmp / "run" / "metrics.csv").open()) if r["reward_accuracy"]
+    ]
+    untrained = float(evals[0]["reward_accuracy"])
+    assert evals[0]["labels_used"] == "0"
+    accuracy = summary["final_reward_accuracy"]
+    assert accuracy > max(0.8, untrained + 0.05), (accuracy, untrained, summary["labels_used"])
     # every pair's clips were rendered and stored (identical clips are stored once)
     with sqlite3.connect(svc.data_dir / "ubp2.sqlite3") as conn:
         used = conn.execute(
