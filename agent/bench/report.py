@@ -224,12 +224,14 @@ def build(
             "Mean rank over tasks (1 = best; each task ranks by IQM success at the last "
             "evaluation every method on it reached, among the methods with the same teacher):",
             "",
-            "| method | mean rank | tasks |",
-            "|---|---:|---:|",
+            "| method | teacher | mean rank | tasks |",
+            "|---|---|---:|---:|",
         ]
-        for label in sorted(ranks, key=lambda k: (ranks[k], _method_key(k))):
+        # the oracle's ranks first, then each other teacher's: ranks compare within a teacher
+        for label in sorted(ranks, key=lambda k: (_teacher(k), ranks[k], _method_key(k))):
             count = sum(label in v for v in rank_table.values())
-            lines.append(f"| {label} | {ranks[label]:.2f} | {count} |")
+            teacher = _teacher(label) or "oracle"
+            lines.append(f"| {label} | {teacher} | {ranks[label]:.2f} | {count} |")
     # Across tasks: methods with the same number of seeds on every task.
     overall: dict[str, Curve | None] = {}
     if len(tasks) > 1:

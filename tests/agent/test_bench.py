@@ -139,7 +139,7 @@ def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
     mbp = next(line for line in lines if line.startswith("| door-close-v3 | mbp |"))
     assert "| 0/3 | – |" in mbp
     # mean rank: ubp2 1st on door-close, 2nd on window-close -> 1.5 each
-    assert "| ubp2 | 1.50 | 2 |" in lines and "| mbp | 1.50 | 2 |" in lines
+    assert "| ubp2 | oracle | 1.50 | 2 |" in lines and "| mbp | oracle | 1.50 | 2 |" in lines
     # across tasks at 100k: ubp2 values (1, 1, 0, 0, 0, 0) -> IQM of the middle 4 = 0.25
     overall = next(line for line in lines if line.startswith("| ubp2 | 3×2 "))
     assert overall.split("|")[-2].strip().startswith("0.25")
@@ -162,15 +162,21 @@ def test_an_incomplete_task_keeps_the_comparison_on_the_finished_ones(tmp_path):
     # the variant is compared with UBP2 under its own teacher only, and there is none yet
     assert not any("mbp@mistake" in line for line in lines if "above" in line)
     assert "| mbp@mistake |" not in "\n".join(
-        lines[lines.index("| method | mean rank | tasks |") :]
+        lines[lines.index("| method | teacher | mean rank | tasks |") :]
     )
     _fake_run(results, "door-close-v3", "ubp2@mistake", 0, [0.0] * 10)
     lines = build(results, None, reps=300).splitlines()
     assert "- door-close-v3: mbp@mistake is above UBP2@mistake at 100,000 env steps " in "\n".join(
         lines
     )
-    ranks = lines[lines.index("| method | mean rank | tasks |") + 2 :]
-    assert "| mbp@mistake | 1.00 | 1 |" in ranks and "| ubp2@mistake | 2.00 | 1 |" in ranks
+    ranks = lines[lines.index("| method | teacher | mean rank | tasks |") + 2 :]
+    # the oracle's ranks first, then the noisy teacher's, each ranked within its teacher
+    assert ranks[:4] == [
+        "| ubp2 | oracle | 1.00 | 2 |",
+        "| mbp | oracle | 2.00 | 2 |",
+        "| mbp@mistake | mistake | 1.00 | 1 |",
+        "| ubp2@mistake | mistake | 2.00 | 1 |",
+    ]
     first = lines.index(
         "All 3 tasks together (IQM over every seed × task, bootstrap stratified by task):"
     )
