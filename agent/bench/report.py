@@ -341,6 +341,11 @@ def _reevaluated_table(folder: Path, reps: int) -> list[str]:
     return lines
 
 
+def _method(label: str) -> str:
+    """`pebble@mistake` -> `pebble`."""
+    return label.partition("@")[0]
+
+
 def _teacher(label: str) -> str:
     """`pebble@mistake` -> `mistake`; a label without a teacher was taught by the oracle."""
     return label.partition("@")[2]
@@ -395,7 +400,8 @@ def _figure(
     finished: dict[str, Curve | None] | None = None,
 ):
     """One panel per task, after an all-tasks panel and a finished-tasks panel when they
-    exist; a method has one colour in every panel, whichever methods a panel lacks."""
+    exist; a method has one colour in every panel, whichever methods a panel lacks, and its
+    noisy-teacher runs (`METHOD@TEACHER`) are dashed in the same colour."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -406,9 +412,9 @@ def _figure(
         panels = [("tasks every method finished", finished), *panels]
     if any(overall.values()):
         panels = [("all tasks", overall), *panels]
-    labels = sorted({label for _, curves in panels for label in curves}, key=_method_key)
+    methods = sorted({_method(label) for _, curves in panels for label in curves}, key=_method_key)
     cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    colour = {label: cycle[i % len(cycle)] for i, label in enumerate(labels)}
+    colour = {method: cycle[i % len(cycle)] for i, method in enumerate(methods)}
     fig, axes = plt.subplots(
         1, len(panels), figsize=(4.6 * len(panels), 3.6), squeeze=False, sharey=True
     )
@@ -416,8 +422,21 @@ def _figure(
         for label, c in curves.items():
             if c is None:
                 continue
-            ax.plot(c.steps, c.iqm, label=f"{label} ({c.runs})", color=colour[label])
-            ax.fill_between(c.steps, c.lower, c.upper, alpha=0.18, color=colour[label])
+            noisy = bool(_teacher(label))
+            ax.plot(
+                c.steps,
+                c.iqm,
+                label=f"{label} ({c.runs})",
+                color=colour[_method(label)],
+                linestyle="--" if noisy else "-",
+            )
+            ax.fill_between(
+                c.steps,
+                c.lower,
+                c.upper,
+                alpha=0.08 if noisy else 0.18,
+                color=colour[_method(label)],
+            )
         ax.set_title(title)
         ax.set_xlabel("environment steps")
         ax.set_ylim(-0.05, 1.05)

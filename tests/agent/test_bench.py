@@ -201,7 +201,12 @@ def test_a_method_keeps_its_colour_in_every_panel():
         return Curve([10_000, 20_000], np.full(2, value), np.zeros(2), np.ones(2), 3)
 
     per_task = {
-        "door-close-v3": {"ubp2": curve(0.5), "mbp": curve(0.4), "pebble": curve(0.9)},
+        "door-close-v3": {
+            "ubp2": curve(0.5),
+            "mbp": curve(0.4),
+            "pebble": curve(0.9),
+            "ubp2@mistake": curve(0.2),  # a noisy-teacher run: ubp2's colour, dashed
+        },
         "window-close-v3": {"ubp2": curve(0.6), "pebble": curve(0.3)},  # no mbp here
     }
     overall = {"ubp2": curve(0.55), "mbp": None, "pebble": curve(0.6)}
@@ -217,10 +222,18 @@ def test_a_method_keeps_its_colour_in_every_panel():
         for ax in fig.axes
     ]
     both = ["pebble", "ubp2"]
-    assert [sorted(c) for c in colours] == [both, ["mbp", *both], ["mbp", *both], both]
+    assert [sorted(c) for c in colours] == [
+        both,
+        ["mbp", *both],
+        ["mbp", *both, "ubp2@mistake"],
+        both,
+    ]
     for method in ("ubp2", "mbp", "pebble"):
         assert len({c[method] for c in colours if method in c}) == 1, (method, colours)
-    assert len(set(colours[2].values())) == 3  # and the methods are told apart
+    assert len(set(colours[2].values())) == 3  # the methods are told apart
+    styles = {line.get_label().split()[0]: line.get_linestyle() for line in fig.axes[2].get_lines()}
+    assert colours[2]["ubp2@mistake"] == colours[2]["ubp2"]
+    assert styles["ubp2@mistake"] == "--" and styles["ubp2"] == "-"
 
 
 def test_report_cli_writes_its_docs_section(tmp_path):
