@@ -79,7 +79,7 @@ def _accuracy_at_switch(run: Run) -> float | None:
 
 
 def _method_key(label: str) -> tuple[int, str]:
-    base = label.split("@")[0]
+    base = _method(label)
     return (ORDER.index(base) if base in ORDER else len(ORDER), label)
 
 
@@ -357,7 +357,8 @@ def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:
     out, compared = [], 0
     for task, curves in per_task.items():
         for label, c in curves.items():
-            suffix = f"@{_teacher(label)}" if _teacher(label) else ""
+            teacher = _teacher(label)
+            suffix = f"@{teacher}" if teacher else ""
             ubp2 = f"ubp2{suffix}"
             mine = curves.get(ubp2)
             if label == ubp2 or c is None or mine is None:
@@ -422,20 +423,16 @@ def _figure(
         for label, c in curves.items():
             if c is None:
                 continue
-            noisy = bool(_teacher(label))
+            noisy, colour_of = bool(_teacher(label)), colour[_method(label)]
             ax.plot(
                 c.steps,
                 c.iqm,
                 label=f"{label} ({c.runs})",
-                color=colour[_method(label)],
+                color=colour_of,
                 linestyle="--" if noisy else "-",
             )
             ax.fill_between(
-                c.steps,
-                c.lower,
-                c.upper,
-                alpha=0.08 if noisy else 0.18,
-                color=colour[_method(label)],
+                c.steps, c.lower, c.upper, alpha=0.08 if noisy else 0.18, color=colour_of
             )
         ax.set_title(title)
         ax.set_xlabel("environment steps")
