@@ -3,8 +3,12 @@
 Loads a checkpoint (model and buffer) and prints, per episode: the true reward per step, the
 ensemble-mean learned reward per step, the std over reward members (averaged over steps),
 how many labelled segments start in it, and whether it succeeded; then the correlation of
-true and learned reward over all steps. Used in `docs/benchmarks.md` to tell a reward model
-that ranks the buffer's episodes from one that has saturated at the tanh ceiling on them.
+true and learned reward over all steps, and the mean learned reward of the steps in each band
+of true reward per env step (`--bands`), with how many labelled segments reach each band.
+Used in `docs/benchmarks.md` to tell a reward model that ranks the buffer's episodes from one
+that has saturated at the tanh ceiling on them, and to ask whether a reward model ranks the
+rare high-reward steps (a door opening) above the common plateau below them (the hand on the
+handle). Works for UBP2/MBP runs and for the PEBBLE/RUNE/MRN baselines.
 
     .venv/bin/python benchmarks/reward_by_episode.py \\
         benchmarks/results/learning/door-close-v3/mbp/seed2 --checkpoint \\
@@ -20,15 +24,22 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from agent.core.agent import UBP2Agent
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig
+from agent.train import build_agent
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("run", type=Path, help="a UBP2 or MBP run folder")
+    parser.add_argument("run", type=Path, help="a run folder (any method)")
     parser.add_argument("--checkpoint", type=Path, help="default: RUN/checkpoint")
+    parser.add_argument(
+        "--bands",
+        type=float,
+        nargs="+",
+        default=[0, 1, 2, 4, 8, 10],
+        help="edges of the true-reward bands, per env step (Meta-World: 0 to 10)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     folder = args.checkpoint or args.run / "checkpoint"
@@ -39,12 +50,15 @@ def main() -> None:
         succeeded = stored["oracle_success"]
     buffer = ReplayBuffer(capacity, obs_dim, action_dim, snapshot_dim)
     buffer.load(folder / "buffer.npz")
-    agent = UBP2Agent(obs_dim, action_dim, config)
+    agent = build_agent(obs_dim, action_dim, config)
     agent.load_state_dict(torch.load(folder / "agent.pt", weights_only=False))
     n = buffer.size
+    obs, actions = torch.as_tensor(buffer.obs[:n]), torch.as_tensor(buffer.actions[:n])
     with torch.no_grad():
-        z = agent.model.encode(torch.as_tensor(buffer.obs[:n]))
-        learned = agent.model.reward(z, torch.as_tensor(buffer.actions[:n])).float().numpy()
+        if hasattr(agent, "model"):  # UBP2, MBP: the reward heads on the latent
+            learned = agent.model.reward(agent.model.encode(obs), actions).float().numpy()
+        else:  # the model-free baselines' reward ensemble on raw observations
+            learned = agent.reward_model(obs, actions).float().numpy()
     first, second, _, _ = agent.labels.arrays()
     labelled = np.bincount(
         buffer.episode[np.concatenate([first, second])], minlength=buffer.episode[:n].max() + 1
@@ -64,6 +78,18 @@ def main() -> None:
         f"correlation of true and learned reward over steps: "
         f"{np.corrcoef(true, learned.mean(0))[0, 1]:.3f}"
     )
+    # Bands of true reward per env step (the buffer's steps are action_repeat env steps).
+    per_env_step = true / config.run.action_repeat
+    starts = np.concatenate([first, second])
+    segment_peak = np.array([per_env_step[s : s + agent.labels.length].max() for s in starts])
+    print("true reward/env step  steps  learned/step  labelled segments reaching it")
+    for low, high in zip(args.bands[:-1], args.bands[1:], strict=False):
+        last = high == args.bands[-1]
+        mask = (per_env_step >= low) & ((per_env_step <= high) if last else (per_env_step < high))
+        mean = f"{learned[:, mask].mean():12.3f}" if mask.any() else f"{'-':>12}"
+        reaching = int((segment_peak >= low).sum())
+        band = f"[{low:5.2f}, {high:5.2f}{']' if last else ')'}"
+        print(f"{band:20s}  {mask.sum():5d}  {mean}  {reaching:8d}")
 
 
 if __name__ == "__main__":
