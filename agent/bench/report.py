@@ -242,8 +242,9 @@ def build(
         lines += _overall_table(
             overall,
             len(tasks),
-            f"All {len(tasks)} tasks together (IQM over every seed × task, bootstrap "
-            "stratified by task):",
+            f"All {len(tasks)} tasks together (IQM over seeds × tasks, bootstrap stratified "
+            "by task; a method counts as many seeds on every task as it finished on its "
+            "least-run one, the lowest seeds: the runs column):",
         )
     # While a task is incomplete the table above loses methods and seeds; this one compares
     # every method, with all its seeds, on the tasks where all of them have finished.

@@ -178,7 +178,9 @@ def test_an_incomplete_task_keeps_the_comparison_on_the_finished_ones(tmp_path):
         "| ubp2@mistake | mistake | 2.00 | 1 |",
     ]
     first = lines.index(
-        "All 3 tasks together (IQM over every seed × task, bootstrap stratified by task):"
+        "All 3 tasks together (IQM over seeds × tasks, bootstrap stratified by task; a method "
+        "counts as many seeds on every task as it finished on its least-run one, the lowest "
+        "seeds: the runs column):"
     )
     title = (
         "The 2 tasks on which every method has finished all its seeds "
