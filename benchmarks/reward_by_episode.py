@@ -18,6 +18,7 @@ handle). Works for UBP2/MBP runs and for the PEBBLE/RUNE/MRN baselines.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from pathlib import Path
 
@@ -83,7 +84,7 @@ def main() -> None:
     starts = np.concatenate([first, second])
     segment_peak = np.array([per_env_step[s : s + agent.labels.length].max() for s in starts])
     print("true reward/env step  steps  learned/step  labelled segments reaching it")
-    for low, high in zip(args.bands[:-1], args.bands[1:], strict=False):
+    for low, high in itertools.pairwise(args.bands):
         last = high == args.bands[-1]
         mask = (per_env_step >= low) & ((per_env_step <= high) if last else (per_env_step < high))
         mean = f"{learned[:, mask].mean():12.3f}" if mask.any() else f"{'-':>12}"
