@@ -441,8 +441,9 @@ def _cmd_bench_reevaluate(args: argparse.Namespace) -> int:
 
     if args.act == "plan":
         from agent.baselines import BASELINE_METHODS
+        from agent.bench.grid import parse_label
 
-        model_free = sorted({m for m in args.methods if m.split("@")[0] in BASELINE_METHODS})
+        model_free = sorted({m for m in args.methods if parse_label(m)[0] in BASELINE_METHODS})
         if model_free:
             names = ", ".join(model_free)
             raise ConfigError(f"--act plan needs methods that plan ({names} do not)")

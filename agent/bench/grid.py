@@ -39,6 +39,18 @@ DEFAULT_SETTINGS = {"budget": 500, "queries_per_round": 50, "round_every_env_ste
 OUTPUTS = ("metrics.csv", "config.json", "summary.json")
 
 
+def run_label(method: str, teacher: str = "oracle") -> str:
+    """A run's folder name under its task: the method, or `METHOD@TEACHER` for a teacher other
+    than the oracle."""
+    return method if teacher == "oracle" else f"{method}@{teacher}"
+
+
+def parse_label(label: str) -> tuple[str, str]:
+    """`pebble@mistake` -> ("pebble", "mistake"); `pebble` -> ("pebble", "oracle")."""
+    method, _, teacher = label.partition("@")
+    return method, teacher or "oracle"
+
+
 @dataclass(frozen=True)
 class Job:
     task: str
@@ -55,7 +67,7 @@ class Job:
 
     @property
     def label(self) -> str:
-        return self.method if self.teacher == "oracle" else f"{self.method}@{self.teacher}"
+        return run_label(self.method, self.teacher)
 
     def folder(self, results: Path) -> Path:
         return results / self.task / self.label / f"seed{self.seed}"

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.bench.grid import parse_label
 from agent.bench.stats import iqm, mean_ranks, stratified_bootstrap_ci
 
 ORDER = ("ubp2", "mbp", "pebble", "rune", "mrn")
@@ -344,12 +345,13 @@ def _reevaluated_table(folder: Path, reps: int) -> list[str]:
 
 def _method(label: str) -> str:
     """`pebble@mistake` -> `pebble`."""
-    return label.partition("@")[0]
+    return parse_label(label)[0]
 
 
 def _teacher(label: str) -> str:
-    """`pebble@mistake` -> `mistake`; a label without a teacher was taught by the oracle."""
-    return label.partition("@")[2]
+    """`pebble@mistake` -> `mistake`; "" for the oracle (a label without a teacher)."""
+    teacher = parse_label(label)[1]
+    return "" if teacher == "oracle" else teacher
 
 
 def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent.bench.grid import Grid, Job, run_local
+from agent.bench.grid import Grid, Job, parse_label, run_local
 from agent.bench.report import Curve, _figure, build, load
 from agent.bench.stats import iqm, mean_ranks, stratified_bootstrap_ci
 from agent.cli import main
@@ -270,6 +270,9 @@ def test_job_folders_commands_and_task_budgets(tmp_path):
     args = job.train_args(tmp_path / "x", threads=1)
     assert args[args.index("--budget") + 1] == "500" and "--resume" in args
     assert args[args.index("--teacher") + 1] == "mistake"
+    assert parse_label(job.label) == ("pebble", "mistake")
+    oracle = Job("door-close-v3", "pebble", 2, 100_000)
+    assert oracle.label == "pebble" and parse_label(oracle.label) == ("pebble", "oracle")
     drawer = Job("drawer-open-v3", "ubp2", 0, 100_000, budget=1000).train_args(tmp_path, 1)
     assert drawer[drawer.index("--budget") + 1] == "1000"
     assert drawer[drawer.index("--queries-per-round") + 1] == "100"
@@ -392,3 +395,10 @@ def test_ray_executor_on_a_local_ray_instance(tmp_path):
     # the worker trained in its own folder; the files came back into the results folder
     assert (workers / "toy-reach" / "mbp" / "seed0" / "checkpoint").is_dir()
     assert load(results).runs[0].env_steps == 200 and grid.pending(results) == []
+
+
+def test_reevaluate_refuses_to_plan_with_a_model_free_method(tmp_path, capsys):
+    args = ["bench", "reevaluate", "--results", str(tmp_path), "--tasks", "door-close-v3"]
+    code = main([*args, "--methods", "ubp2", "pebble@mistake", "--seeds", "0", "--act", "plan"])
+    assert code == 2
+    assert "--act plan needs methods that plan (pebble@mistake do not)" in capsys.readouterr().err
