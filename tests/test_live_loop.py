@@ -93,8 +93,8 @@ def test_agent_learns_from_the_teacher_through_the_service(loop):
     # after the switch, seeds 0-9 frozen at it) the last evaluation fell below 0.8 in 5; one
     # frozen reward scored 0.86, then 0.77 on the buffer 500 steps later; and a run through
     # the service once ended at 0.61 with 100 labels. Every one of those runs reached 0.85 at
-    # some evaluation with labels, and none had its median below 0.81. Wrong or flipped
-    # labels would keep every evaluation near or below the untrained figure.
+    # some evaluation with labels, and none had its median below 0.81. With the service's
+    # answers read the wrong way round, no evaluation reaches 0.8.
     evals = [
         r for r in csv.DictReader((tmp / "run" / "metrics.csv").open()) if r["reward_accuracy"]
     ]
