@@ -1,5 +1,5 @@
-"""`python -m backend serve|db|token`: the service's commands without the agent's imports
-(the same commands as `ubp2 serve|db|token`)."""
+"""`python -m backend serve|db|token|clips`: the service's commands without the agent's
+imports (the same commands as `ubp2 serve|db|token|clips`)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""`ubp2 serve`, `ubp2 db upgrade|current`, `ubp2 token create|list|deactivate`.
+"""`ubp2 serve`, `ubp2 db upgrade|current`, `ubp2 token create|list|deactivate`,
+`ubp2 clips prune`.
 
 Added to the `ubp2` command by `agent/cli.py`; this module imports nothing from `agent`.
 Flags override `UBP2_*` environment variables, which override the defaults.
@@ -144,6 +145,29 @@ def cmd_token(args: argparse.Namespace) -> int:
         engine.dispose()
 
 
+def cmd_clips(args: argparse.Namespace) -> int:
+    from backend import db
+    from backend.prune import prune_clips
+
+    if args.older_than < 0:
+        raise ServiceCommandError("--older-than must be 0 hours or more")
+    settings = _settings(args)
+    _check_schema(settings)
+    engine = db.make_engine(settings.url)
+    try:
+        report = prune_clips(
+            engine, settings.clip_dir, older_than_s=args.older_than * 3600, dry_run=args.dry_run
+        )
+    finally:
+        engine.dispose()
+    verb = "would remove" if args.dry_run else "removed"
+    print(
+        f"{verb} {len(report.clips)} clips that no pair uses and {len(report.files)} files "
+        f"({report.bytes / 1e6:.1f} MB), all older than {args.older_than:g} h"
+    )
+    return 0
+
+
 def add_commands(sub) -> None:
     serve = sub.add_parser("serve", help="run the labeling service (uvicorn)")
     add_service_options(serve, serve=True)
@@ -161,3 +185,16 @@ def add_commands(sub) -> None:
     token.add_argument("--rotate", action="store_true", help="replace an existing account's token")
     add_service_options(token)
     token.set_defaults(run=cmd_token)
+
+    clips = sub.add_parser("clips", help="stored clips: prune those that no pair uses")
+    clips.add_argument("action", choices=("prune",))
+    clips.add_argument(
+        "--older-than",
+        type=float,
+        default=24.0,
+        metavar="HOURS",
+        help="only clips uploaded (and files written) this long ago (default 24)",
+    )
+    clips.add_argument("--dry-run", action="store_true", help="report, remove nothing")
+    add_service_options(clips)
+    clips.set_defaults(run=cmd_clips)
