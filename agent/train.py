@@ -9,6 +9,7 @@ episode; evaluation columns filled when an evaluation ran), `summary.json`, and 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import logging
@@ -56,7 +57,14 @@ METRIC_FIELDS = [
     "reward_loss",
     "pi_entropy",
     "wall_s",
+    # Seconds since the previous row spent outside acting and updating (a row's episode, then
+    # what follows it: a remote source's round and the checkpoint land in the next row).
+    "select_s",
+    "reward_fit_s",
+    "eval_s",
+    "checkpoint_s",
 ]
+TIMED_PARTS = ("select", "reward_fit", "eval", "checkpoint")
 
 
 @dataclass
@@ -155,6 +163,7 @@ class Trainer:
             next_checkpoint_env_step=r.checkpoint_every_env_steps,
         )
         self._random = np.random.default_rng(r.seed + 3)
+        self._spent = dict.fromkeys(TIMED_PARTS, 0.0)
         self.out.mkdir(parents=True, exist_ok=True)
         if resume and (self.out / "checkpoint" / "trainer.json").exists():
             self._load_checkpoint()
@@ -176,9 +185,13 @@ class Trainer:
             row = self._episode()
             s.wall_s = time.perf_counter() - started
             if s.env_step >= s.next_eval_env_step or s.env_step >= r.env_steps:
-                row.update(self._evaluate())
+                with self._timed("eval"):
+                    row.update(self._evaluate())
                 s.next_eval_env_step += r.eval_every_env_steps
             row["wall_s"] = round(s.wall_s, 1)
+            for part in TIMED_PARTS:
+                row[f"{part}_s"] = f"{self._spent[part]:.2f}"
+                self._spent[part] = 0.0
             self._write_row(row)
             if self.progress:
                 self.progress(row)
@@ -189,9 +202,10 @@ class Trainer:
             if s.env_step >= s.next_checkpoint_env_step:  # before saving, so a resumed run
                 s.next_checkpoint_env_step += r.checkpoint_every_env_steps  # does not save again
             if asked or scheduled:
-                self._save_checkpoint()
-                if scheduled and r.keep_checkpoints:
-                    self._keep_checkpoint()
+                with self._timed("checkpoint"):
+                    self._save_checkpoint()
+                    if scheduled and r.keep_checkpoints:
+                        self._keep_checkpoint()
         if hasattr(self.feedback, "finish"):
             self._learn_from(self.feedback.finish())
             self._save_checkpoint()
@@ -272,7 +286,8 @@ class Trainer:
         if select and due and self.budget.remaining > 0:
             count = self.budget.grant(q.queries_per_round)
             if count and len(self.buffer.valid_starts(q.segment_length)) > 0:
-                pairs = self.agent.select_queries(self.buffer, count, s.next_query_id)
+                with self._timed("select"):
+                    pairs = self.agent.select_queries(self.buffer, count, s.next_query_id)
                 s.round_first_query.append(s.next_query_id)
                 s.next_query_id += len(pairs)
                 self.budget.record_asked(len(pairs))
@@ -309,7 +324,8 @@ class Trainer:
                 continue
             self.budget.record_answer(answer)
             self.agent.labels.add(pair, answer)
-        metrics = self.agent.train_reward(self.buffer)
+        with self._timed("reward_fit"):
+            metrics = self.agent.train_reward(self.buffer)
         log.info("reward model: %s, %d labels", metrics, len(self.agent.labels))
 
     def _retire_stale(self) -> None:
@@ -374,6 +390,14 @@ class Trainer:
             ]
         )
         return self.agent.reward_accuracy(self.buffer, first[keep], second[keep], length)
+
+    @contextlib.contextmanager
+    def _timed(self, part: str):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self._spent[part] += time.perf_counter() - start
 
     # --- files --------------------------------------------------------------------------
     def _write_row(self, row: dict) -> None:

@@ -22,6 +22,13 @@ from agent.bench.stats import iqm, mean_ranks, stratified_bootstrap_ci
 
 ORDER = ("ubp2", "mbp", "pebble", "rune", "mrn")
 FIXED_STEPS = (20_000, 50_000, 100_000)
+TIME_COLUMNS = {
+    "select_s": "query selection",
+    "reward_fit_s": "reward fits",
+    "eval_s": "evaluation",
+    "checkpoint_s": "checkpoints",
+}
+"""The trainer's timed parts (`agent.train.TIMED_PARTS`; read here without importing torch)."""
 TARGET = 0.8
 """Evaluation success the issues ask a method to reach within the last fixed step."""
 SECTION = "learning"
@@ -42,6 +49,9 @@ class Run:
     plan_success: float | None = None
     """Fraction of the training episodes of the planning phase that succeeded (what the
     optimistic planner's exploration costs in episodes that reach the goal)."""
+    spent: dict[str, float] | None = None
+    """Seconds in each of `TIME_COLUMNS`, when every row has them (runs from before the
+    columns existed have none)."""
 
 
 @dataclass
@@ -116,9 +126,16 @@ def load(results: Path) -> Results:
                 switch_env_step=summary.get("budget_switch_env_step"),
                 finished=bool(summary),
                 plan_success=float(np.mean(planned)) if planned else None,
+                spent=_spent(rows),
             )
         )
     return out
+
+
+def _spent(rows: list[dict]) -> dict[str, float] | None:
+    if not all(row.get(c) not in (None, "") for row in rows for c in TIME_COLUMNS):
+        return None
+    return {c: sum(float(row[c]) for row in rows) for c in TIME_COLUMNS}
 
 
 def curve(runs_by_task: list[list[Run]], reps: int = 2000) -> Curve | None:
@@ -261,6 +278,7 @@ def build(
             f"The {len(complete)} tasks on which every method has finished all its seeds "
             f"({', '.join(complete)}), together:",
         )
+    lines += _time_table(data)
     lines += ["", *_where_ubp2_lost(per_task)]
     if reevaluated is not None and reevaluated.is_dir():
         lines += _reevaluated_table(reevaluated, reps)
@@ -305,6 +323,32 @@ def _overall_table(curves: dict[str, Curve | None], tasks: int, title: str) -> l
             cells = "".join(f"| {_at(c, s)} " for s in FIXED_STEPS)
             lines.append(f"| {label} | {c.runs}×{tasks} {cells}|")
     return lines
+
+
+def _time_table(data: Results) -> list[str]:
+    """Where the wall time of the runs that time their parts went, as shares of it."""
+    rows = []
+    for task in data.tasks():
+        for label in data.labels(task):
+            runs = [r for r in data.select(task, label) if r.spent and r.wall_s > 0]
+            if not runs:
+                continue
+            wall = sum(r.wall_s for r in runs)
+            shares = [sum(r.spent[c] for r in runs) / wall for c in TIME_COLUMNS]
+            cells = [task, label, str(len(runs))]
+            cells += [f"{share:.0%}" for share in shares] + [f"{1 - sum(shares):.0%}"]
+            rows.append("| " + " | ".join(cells) + " |")
+    if not rows:
+        return []
+    return [
+        "",
+        "Where the wall time went, in the runs that time it (share of their wall time, all "
+        "seeds together; 'the rest' is acting, updates and the environment):",
+        "",
+        "| task | method | seeds | " + " | ".join(TIME_COLUMNS.values()) + " | the rest |",
+        "|---|---|---:|" + "---:|" * (len(TIME_COLUMNS) + 1),
+        *rows,
+    ]
 
 
 def _reevaluated_table(folder: Path, reps: int) -> list[str]:

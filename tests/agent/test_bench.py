@@ -91,15 +91,19 @@ def _fake_run(
     successes: list[float],
     finished: bool = True,
     planned: tuple[int, ...] = (),
+    timed: dict[str, float] | None = None,
 ) -> None:
+    """`timed`: seconds per evaluation row in each timing column (0 in the other rows); without
+    it the timing columns are empty, as in runs from before they existed."""
     folder = root / task / method / f"seed{seed}"
+    idle = dict.fromkeys(timed, 0.0) if timed else {}
     folder.mkdir(parents=True)
     with (folder / "metrics.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, METRIC_FIELDS)
         writer.writeheader()
         for won in planned:  # training episodes while planning
-            writer.writerow({"env_step": 5_000, "phase": "plan", "episode_success": won})
-        writer.writerow({"env_step": 6_000, "phase": "policy", "episode_success": 1})
+            writer.writerow({"env_step": 5_000, "phase": "plan", "episode_success": won, **idle})
+        writer.writerow({"env_step": 6_000, "phase": "policy", "episode_success": 1, **idle})
         for i, success in enumerate(successes, start=1):
             writer.writerow(
                 {
@@ -107,6 +111,7 @@ def _fake_run(
                     "eval_success": success,
                     "reward_accuracy": round(0.9 - 0.01 * i, 2),
                     "wall_s": i * 360.0,
+                    **(timed or {}),
                 }
             )
     if finished:
@@ -148,6 +153,33 @@ def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
     assert plot.exists() and plot.stat().st_size > 10_000
     assert lines[-4] == "| door-close-v3 | ubp2 | 3 | 30,000 | 10k: 0.00, 20k: 0.50, 30k: 1.00 |"
     assert lines[-3] == "| door-close-v3 | mbp | 3 | 6,000 | none yet |"
+
+
+def test_report_shows_where_the_wall_time_went_in_the_runs_that_time_it(tmp_path):
+    from agent.bench.report import TIME_COLUMNS
+    from agent.train import TIMED_PARTS
+
+    assert list(TIME_COLUMNS) == [f"{part}_s" for part in TIMED_PARTS]
+    assert set(TIME_COLUMNS) <= set(METRIC_FIELDS)
+    results = tmp_path / "results"
+    _fake_run(results, "door-close-v3", "ubp2", 0, [0.0] * 10)  # from before the columns
+    title = "Where the wall time went, in the runs that time it"
+    assert not any(line.startswith(title) for line in build(results, None, reps=50).splitlines())
+    timed = {"select_s": 36.0, "reward_fit_s": 72.0, "eval_s": 18.0, "checkpoint_s": 3.6}
+    for seed in (1, 2):
+        _fake_run(results, "door-close-v3", "ubp2", seed, [0.0] * 10, timed=timed)
+    _fake_run(results, "door-close-v3", "pebble", 0, [0.0] * 10, timed={**timed, "eval_s": 0.0})
+    lines = build(results, None, reps=50).splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(title))
+    assert lines[start + 2] == (
+        "| task | method | seeds | query selection | reward fits | evaluation | checkpoints "
+        "| the rest |"
+    )
+    # 10 evaluation rows in 3,600 s: 360 s of selection is 10%, and so on
+    assert lines[start + 4 : start + 6] == [
+        "| door-close-v3 | ubp2 | 2 | 10% | 20% | 5% | 1% | 64% |",
+        "| door-close-v3 | pebble | 1 | 10% | 20% | 0% | 1% | 69% |",
+    ]
 
 
 def test_an_incomplete_task_keeps_the_comparison_on_the_finished_ones(tmp_path):

@@ -74,6 +74,12 @@ def test_run_respects_the_budget_switches_to_the_policy_and_logs_everything(tmp_
     assert any(phase == "plan" for _, phase in phases)
     evals = [r for r in rows if r["eval_success"]]
     assert len(evals) == 2 and all(0.0 <= float(r["reward_accuracy"]) <= 1.0 for r in evals)
+    # where the time outside acting went: each part where it happened, and only there
+    spent = {p: [float(r[f"{p}_s"]) for r in rows] for p in ("select", "reward_fit", "eval")}
+    assert sum(x > 0 for x in spent["select"]) == 2  # the two query rounds
+    assert sum(x > 0 for x in spent["reward_fit"]) >= 2
+    assert [x > 0 for x in spent["eval"]] == [bool(r["eval_success"]) for r in rows]
+    assert any(float(r["checkpoint_s"]) > 0 for r in rows)
     assert json.loads((tmp_path / "config.json").read_text())["query"]["budget"] == 30
     assert (tmp_path / "checkpoint" / "agent.pt").exists()
     assert len(trainer.agent.labels) == 30
