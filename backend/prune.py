@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sqlalchemy import delete, select, union
+from sqlalchemy import and_, delete, not_, select, union
 from sqlalchemy.engine import Engine
 
 from backend import db
@@ -44,16 +44,15 @@ def prune_clips(engine: Engine, clip_dir: Path, *, older_than_s: float, dry_run:
         select(Label.left_clip_id),
         select(Label.right_clip_id),
     )
+    orphan = and_(Clip.created_at < cutoff, Clip.id.not_in(used))
     with db.write(engine) as conn:
-        orphans = conn.execute(
-            select(Clip.id, Clip.path).where(Clip.created_at < cutoff, Clip.id.not_in(used))
-        ).all()
-        report.clips = [row.id for row in orphans]
-        if report.clips and not dry_run:
-            conn.execute(delete(ClipOracle).where(ClipOracle.clip_id.in_(report.clips)))
-            conn.execute(delete(Clip).where(Clip.id.in_(report.clips)))
+        report.clips = list(conn.execute(select(Clip.id).where(orphan)).scalars())
         # One file can back clip rows of several experiments: it stays while any row names it.
-        kept = set(conn.execute(select(Clip.path).where(Clip.id.not_in(report.clips))).scalars())
+        kept = set(conn.execute(select(Clip.path).where(not_(orphan))).scalars())
+        if report.clips and not dry_run:
+            orphan_ids = select(Clip.id).where(orphan).scalar_subquery()
+            conn.execute(delete(ClipOracle).where(ClipOracle.clip_id.in_(orphan_ids)))
+            conn.execute(delete(Clip).where(orphan))
     if not clip_dir.is_dir():
         return report
     # Only what the store writes (`ab/<sha256>.mp4`, `ab/.<sha256>.<random>.part`).
