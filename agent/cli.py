@@ -85,6 +85,12 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         help="λ on the mean square of the reward members' pre-tanh outputs (default 0.1)",
     )
     ablations.add_argument(
+        "--reward-epochs",
+        type=int,
+        help="most passes over the labels in each round's reward re-fit, which stops early "
+        "above 97%% training accuracy (default 100 for UBP2/MBP, 10 for the baselines)",
+    )
+    ablations.add_argument(
         "--value-targets",
         choices=VALUE_TARGETS,
         help="TD targets of the Q members: one shared (default) or one per reward member",
@@ -219,7 +225,14 @@ def _train_config(args: argparse.Namespace):
         optim = replace(optim, reward_after_switch=args.reward_after_switch)
     if args.reward_logit_penalty is not None:
         optim = replace(optim, reward_logit_penalty=args.reward_logit_penalty)
-    return replace(config, bonus=bonus, planner=planner, query=query_cfg, optim=optim).validate()
+    baseline = config.baseline
+    if args.reward_epochs is not None:
+        optim = replace(optim, reward_epochs=args.reward_epochs)
+        baseline = replace(baseline, reward_epochs=args.reward_epochs)
+    config = replace(
+        config, bonus=bonus, planner=planner, query=query_cfg, optim=optim, baseline=baseline
+    )
+    return config.validate()
 
 
 def _cmd_train(args: argparse.Namespace) -> int:

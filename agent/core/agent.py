@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -367,11 +367,14 @@ class UBP2Agent:
             p.grad = None  # Q received gradients through the policy loss; they are not used
         return loss.item(), -log_prob.detach().mean().item()
 
-    def train_reward(self, buffer: ReplayBuffer) -> dict[str, float]:
+    def train_reward(
+        self, buffer: ReplayBuffer, on_epoch: Callable[[int, float], None] | None = None
+    ) -> dict[str, float]:
         """Fit the reward ensemble to all labels until 97% accuracy or `reward_epochs` passes.
 
         With `reward_trains_encoder` the encoder learns from the labels too (the joint update
         keeps it consistent with the dynamics afterwards); otherwise only the reward heads move.
+        `on_epoch(epoch, training accuracy)` is called after each pass (for measurements).
         """
         o = self.config.optim
         n = len(self.labels)
@@ -382,7 +385,7 @@ class UBP2Agent:
             params += list(self.model._encoder.parameters())
         optim = torch.optim.Adam(params, lr=o.lr)
         accuracy, epochs = 0.0, 0
-        for epochs in range(1, o.reward_epochs + 1):  # noqa: B007 (reported below)
+        for epochs in range(1, o.reward_epochs + 1):
             order = self.rng.permutation(n)
             correct = []
             for begin in range(0, n, 64):
@@ -396,6 +399,8 @@ class UBP2Agent:
                 optim.step()
                 correct.append(acc * len(idx))
             accuracy = sum(correct) / n
+            if on_epoch is not None:
+                on_epoch(epochs, accuracy)
             if accuracy > 0.97:
                 break
         self._plan_model_stale = True

@@ -285,6 +285,8 @@ class AgentConfig:
             raise ConfigError("the reward logit penalty must be >= 0")
         if self.query.budget < 0:
             raise ConfigError("budget must be >= 0")
+        if min(self.optim.reward_epochs, self.baseline.reward_epochs) < 1:
+            raise ConfigError("reward epochs (passes of each re-fit) must be >= 1")
         return self
 
 

@@ -128,6 +128,20 @@ def test_ablation_switches_reach_the_bonus_config():
         _train_config(build_parser().parse_args(["train", "--reward-logit-penalty", "-1"]))
 
 
+def test_reward_epochs_reach_every_method():
+    from agent.cli import _train_config, build_parser
+
+    def config(*flags):
+        return _train_config(build_parser().parse_args(["train", "--task", "toy-reach", *flags]))
+
+    assert config().optim.reward_epochs == 100
+    assert config("--method", "pebble").baseline.reward_epochs == 10
+    assert config("--reward-epochs", "7").optim.reward_epochs == 7
+    assert config("--method", "rune", "--reward-epochs", "3").baseline.reward_epochs == 3
+    with pytest.raises(ConfigError, match="reward epochs"):
+        config("--reward-epochs", "0")
+
+
 def test_train_branches_from_a_kept_checkpoint_and_refuses_one_that_does_not_fit(tmp_path, capsys):
     import json
 

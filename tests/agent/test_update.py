@@ -198,3 +198,16 @@ def test_a_reward_frozen_at_the_switch_gives_the_td_reward_and_survives_updates_
     resumed.config = frozen_config
     resumed.load_state_dict(agent.state_dict())
     assert torch.equal(resumed.segment_returns(buffer, starts, 10), at_switch)
+
+
+def test_the_reward_fit_makes_at_most_reward_epochs_passes_and_reports_each():
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    agent.config = replace(agent.config, optim=replace(agent.config.optim, reward_epochs=3))
+    length = agent.config.query.segment_length
+    for j in range(20):  # the same pairs answered the other way: 97% is out of reach
+        pair = QueryPair(20 + j, Segment(j * 7, length), Segment(j * 7 + 3, length))
+        agent.labels.add(pair, Answer(20 + j, Choice.SECOND if j % 3 else Choice.FIRST))
+    passes = []
+    fit = agent.train_reward(buffer, on_epoch=lambda epoch, accuracy: passes.append(epoch))
+    assert passes == [1, 2, 3] and fit["reward_epochs"] == 3
+    assert fit["reward_train_accuracy"] <= 0.5 + 1e-6
