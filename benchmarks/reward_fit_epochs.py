@@ -1,7 +1,7 @@
 """What each pass of UBP2's reward re-fit buys: held-out reward accuracy against passes.
 
-From a run's checkpoint: ask the next round of queries (the agent's own selection, the oracle
-answers), then re-fit the reward ensemble as the trainer does after a round
+From a run's checkpoint: ask the next round of queries (the agent's own selection, answered by
+the run's teacher), then re-fit the reward ensemble as the trainer does after a round
 (`UBP2Agent.train_reward`, up to `reward_epochs` passes, stopping at 97% training accuracy),
 and after every `--every` passes measure the agreement with the true reward on the trainer's
 500 held-out buffer pairs (the `reward_accuracy` of metrics.csv) and the seconds so far.
@@ -43,7 +43,7 @@ def main() -> None:
         args.out,
         ignore=shutil.ignore_patterns("train.log", "summary.json", "checkpoints"),
     )
-    feedback = TeacherFeedback(make_teacher("oracle", seed=base.run.seed))
+    feedback = TeacherFeedback(make_teacher(base.run.teacher, seed=base.run.seed + 17))
     trainer = Trainer(config, args.out, feedback, resume=True)
     agent, buffer = trainer.agent, trainer.buffer
     pairs = agent.select_queries(
@@ -52,7 +52,9 @@ def main() -> None:
     feedback.submit(pairs, buffer)
     for pair, answer in zip(pairs, feedback.poll(), strict=True):
         agent.labels.add(pair, answer)
-    rows = [dict(epoch=0, train_accuracy=None, heldout=trainer._reward_accuracy(), fit_s=0.0)]
+    rows = [
+        dict(epoch=0, train_accuracy=None, heldout=round(trainer._reward_accuracy(), 4), fit_s=0.0)
+    ]
     print(json.dumps(dict(env_step=trainer.state.env_step, labels=len(agent.labels))))
     print(json.dumps(rows[0]), flush=True)
     spent, start = 0.0, time.perf_counter()
@@ -64,7 +66,7 @@ def main() -> None:
             row = dict(
                 epoch=epoch,
                 train_accuracy=round(accuracy, 4),
-                heldout=trainer._reward_accuracy(),
+                heldout=round(trainer._reward_accuracy(), 4),
                 fit_s=round(spent, 1),
             )
             rows.append(row)
@@ -76,6 +78,7 @@ def main() -> None:
         run=str(args.run),
         env_step=trainer.state.env_step,
         labels=len(agent.labels),
+        teacher=base.run.teacher,
         threads=args.threads,
         rows=rows,
     )
