@@ -191,6 +191,9 @@ def _train_config(args: argparse.Namespace):
             query[name] = getattr(args, name)
     if args.first_round_env_step is not None:
         query["first_round_env_step"] = args.first_round_env_step
+    for name in ("refit_labels", "refit_after_s"):  # `ubp2 agent` only
+        if getattr(args, name, None) is not None:
+            query[name] = getattr(args, name)
     config = replace(
         config,
         run=replace(config.run, **run),
@@ -636,6 +639,16 @@ def build_parser() -> argparse.ArgumentParser:
     agent.add_argument("--clip-size", type=int, default=224, help="clip width and height")
     agent.add_argument("--clip-fps", type=int, default=10, help="clip frame rate")
     agent.add_argument("--render-workers", type=int, default=1, help="render processes")
+    agent.add_argument(
+        "--refit-labels",
+        type=int,
+        help="re-fit the reward once this many new labels are in (default: a round's worth)",
+    )
+    agent.add_argument(
+        "--refit-after-s",
+        type=float,
+        help="...or this many seconds after the first of them came in (default 60)",
+    )
     agent.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
     agent.set_defaults(run=_cmd_agent, out=Path("data/agent"))
 

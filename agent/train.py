@@ -83,6 +83,8 @@ class LoopState:
     wall_s: float = 0.0
     round_first_query: list[int] = field(default_factory=list)
     """The first query id of each round asked (to retire pairs left unanswered too long)."""
+    unfitted_labels: int = 0
+    """Labels from a remote source added since the reward was last fitted (`_learn_from`)."""
 
 
 ProgressCallback = Callable[[dict], None]
@@ -164,6 +166,7 @@ class Trainer:
         )
         self._random = np.random.default_rng(r.seed + 3)
         self._spent = dict.fromkeys(TIMED_PARTS, 0.0)
+        self._unfitted_since = time.monotonic()  # of the first label not fitted yet
         self.out.mkdir(parents=True, exist_ok=True)
         if resume and (self.out / "checkpoint" / "trainer.json").exists():
             self._load_checkpoint()
@@ -207,7 +210,7 @@ class Trainer:
                     if scheduled and r.keep_checkpoints:
                         self._keep_checkpoint()
         if hasattr(self.feedback, "finish"):
-            self._learn_from(self.feedback.finish())
+            self._learn_from(self.feedback.finish(), final=True)
             self._save_checkpoint()
         summary = self._summary()
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -300,6 +303,7 @@ class Trainer:
             s.next_round_env_step += q.round_every_env_steps
         self._learn_from(self.feedback.poll())
         if s.planning and self.budget.spent:
+            self._fit_pending()  # the frozen copy and the policy phase see every label
             s.planning = False
             s.switch_env_step = s.env_step
             self._freeze_reward()
@@ -314,19 +318,44 @@ class Trainer:
         total = self.budget.total
         self.agent.set_budget_left(self.budget.remaining / total if total > 0 else 0.0)
 
-    def _learn_from(self, answers) -> None:
-        if not answers:
-            return
+    def _learn_from(self, answers, final: bool = False) -> None:
+        """Add the answers to the labels and re-fit the reward. In process a round's answers
+        arrive together and are fitted at once. From people they trickle in, one per poll, and
+        a fit per label would keep the agent fitting instead of acting (a fit passes over every
+        label), so they are fitted once `refit_labels` have come in, or `refit_after_s` after
+        the first of them, or at the budget switch, or at the end (`final`); until then the
+        joint updates already learn from them."""
+        s, q = self.state, self.config.query
         for answer in answers:
             pair = self.outstanding.pop(answer.query_id, None)
             if pair is None:
                 log.warning("ignoring an answer to unknown query %d", answer.query_id)
                 continue
             self.budget.record_answer(answer)
-            self.agent.labels.add(pair, answer)
+            if self.agent.labels.add(pair, answer) and self._remote:
+                if s.unfitted_labels == 0:
+                    self._unfitted_since = time.monotonic()
+                s.unfitted_labels += 1
+        if not self._remote:
+            if answers:
+                self._fit_reward()
+            return
+        due = s.unfitted_labels >= (q.refit_labels or q.queries_per_round) or (
+            s.unfitted_labels > 0 and time.monotonic() - self._unfitted_since >= q.refit_after_s
+        )
+        if due or final:
+            self._fit_pending()
+
+    def _fit_pending(self) -> None:
+        """Fit the labels from a remote source not fitted yet, if any."""
+        if self.state.unfitted_labels > 0:
+            self._fit_reward()
+
+    def _fit_reward(self) -> None:
         with self._timed("reward_fit"):
             metrics = self.agent.train_reward(self.buffer)
         log.info("reward model: %s, %d labels", metrics, len(self.agent.labels))
+        self.state.unfitted_labels = 0
 
     def _retire_stale(self) -> None:
         """Withdraw queries a remote source (people) has not answered that are no longer worth

@@ -117,6 +117,12 @@ class QueryConfig:
     uninformative_fraction: float = 0.25
     """A query still unanswered whose reward-member disagreement fell below this fraction of
     what it was when asked (the model has learned what the label would say) is withdrawn."""
+    refit_labels: int = 0
+    """With a remote source (people), re-fit the reward once this many new labels have come
+    in since the last fit (0: one round's worth, `queries_per_round`)..."""
+    refit_after_s: float = 60.0
+    """...or this many seconds after the first of them arrived, whichever comes first. In
+    process a round's answers arrive together and are fitted at once."""
     candidates_per_query: int = 10
     """Candidate pairs drawn from the whole buffer per query asked (B-Pref uses 10)."""
     promise_weight: float = 0.5
@@ -285,6 +291,8 @@ class AgentConfig:
             raise ConfigError("the reward logit penalty must be >= 0")
         if self.query.budget < 0:
             raise ConfigError("budget must be >= 0")
+        if self.query.refit_labels < 0 or not self.query.refit_after_s >= 0:
+            raise ConfigError("refit labels and refit seconds must be >= 0")
         if min(self.optim.reward_epochs, self.baseline.reward_epochs) < 1:
             raise ConfigError("reward epochs (passes of each re-fit) must be >= 1")
         return self

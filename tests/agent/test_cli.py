@@ -142,6 +142,18 @@ def test_reward_epochs_reach_every_method():
         config("--reward-epochs", "0")
 
 
+def test_the_agent_worker_sets_when_peoples_labels_are_fitted():
+    from agent.cli import _train_config, build_parser
+
+    args = build_parser().parse_args(["agent", "--refit-labels", "5", "--refit-after-s", "30"])
+    query = _train_config(args).query
+    assert (query.refit_labels, query.refit_after_s) == (5, 30.0)
+    query = _train_config(build_parser().parse_args(["agent"])).query
+    assert (query.refit_labels, query.refit_after_s) == (0, 60.0)  # a round's worth, or 60 s
+    with pytest.raises(ConfigError, match="refit"):
+        _train_config(build_parser().parse_args(["agent", "--refit-after-s", "-1"]))
+
+
 def test_train_branches_from_a_kept_checkpoint_and_refuses_one_that_does_not_fit(tmp_path, capsys):
     import json
 

@@ -177,6 +177,36 @@ class _LosingUploads(TeacherFeedback):
         return list(query_ids)
 
 
+class _Trickling(TeacherFeedback):
+    """A remote source whose answers come one per poll, as people's do."""
+
+    remote = True
+
+    def poll(self):
+        answers, self._answers = self._answers[:1], self._answers[1:]
+        return answers
+
+
+@pytest.mark.parametrize("refit_after_s, fits", [(1e9, 2), (0.0, 30)])
+def test_labels_from_people_are_fitted_a_round_at_a_time(tmp_path, refit_after_s, fits):
+    config = _short_config(refit_after_s=refit_after_s)  # rounds of 20, then 10: budget 30
+    trainer = Trainer(config, tmp_path, _Trickling(make_teacher("oracle", seed=0)))
+    fitted = []
+    fit = trainer.agent.train_reward
+
+    def counting(buffer, **kw):
+        fitted.append(len(trainer.agent.labels))
+        return fit(buffer, **kw)
+
+    trainer.agent.train_reward = counting
+    summary = trainer.run()
+    assert summary["labels_used"] == 30 and len(trainer.agent.labels) == 30
+    # a round's worth (20) fitted together, the last 10 at the switch; with no time allowed,
+    # every label as it comes (what a fit per poll did before)
+    assert fitted == ([20, 30] if fits == 2 else list(range(1, 31)))
+    assert trainer.state.unfitted_labels == 0
+
+
 def test_pairs_the_source_could_not_store_are_withdrawn_at_the_next_round(tmp_path):
     feedback = _LosingUploads(make_teacher("oracle", seed=0))
     config = _short_config(stale_rounds=10, uninformative_fraction=0.0)  # neither rule fires
