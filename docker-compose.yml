@@ -7,6 +7,7 @@
 #   docker compose up service agent        # then open http://localhost:8000/annotate
 #   docker compose --profile teacher up    # with UBP2_TEACHER_TOKEN (role teacher) set too
 #   docker compose --profile demo up demo  # or: everything in one container, like `make demo`
+#   docker compose run --rm service python -m backend clips prune   # e.g. daily, from cron
 #
 # Set TORCH_INDEX_URL to PyTorch's CPU wheel index to keep the image free of CUDA.
 x-image: &image
