@@ -207,6 +207,33 @@ def test_labels_from_people_are_fitted_a_round_at_a_time(tmp_path, refit_after_s
     assert trainer.state.unfitted_labels == 0
 
 
+class _AnswersTheLastRoundAtTheEnd(_Trickling):
+    """As `_Trickling`, but the second round's answers come only with `finish` (people who
+    answered them while the run was ending)."""
+
+    def poll(self):
+        if self._answers and self._answers[0].query_id >= 20:
+            return []
+        return super().poll()
+
+    def finish(self):
+        answers, self._answers = self._answers, []
+        return answers
+
+
+def test_labels_that_come_at_the_end_are_fitted_before_the_run_ends(tmp_path):
+    config = _short_config(refit_after_s=1e9)
+    trainer = Trainer(config, tmp_path, _AnswersTheLastRoundAtTheEnd(make_teacher("oracle", 0)))
+    fitted = []
+    fit = trainer.agent.train_reward
+    trainer.agent.train_reward = lambda buffer, **kw: (
+        fitted.append(len(trainer.agent.labels)) or fit(buffer, **kw)
+    )
+    summary = trainer.run()
+    assert summary["labels_used"] == 30 and fitted == [20, 30]
+    assert trainer.state.unfitted_labels == 0
+
+
 def test_pairs_the_source_could_not_store_are_withdrawn_at_the_next_round(tmp_path):
     feedback = _LosingUploads(make_teacher("oracle", seed=0))
     config = _short_config(stale_rounds=10, uninformative_fraction=0.0)  # neither rule fires
