@@ -186,12 +186,15 @@ def _train_config(args: argparse.Namespace):
         if getattr(args, name) is not None:
             run[name] = getattr(args, name)
     query = {}
-    for name in ("budget", "segment_length", "queries_per_round", "round_every_env_steps"):
-        if getattr(args, name) is not None:
-            query[name] = getattr(args, name)
-    if args.first_round_env_step is not None:
-        query["first_round_env_step"] = args.first_round_env_step
-    for name in ("refit_labels", "refit_after_s"):  # `ubp2 agent` only
+    for name in (
+        "budget",
+        "segment_length",
+        "queries_per_round",
+        "first_round_env_step",
+        "round_every_env_steps",
+        "refit_labels",  # this one and the next: `ubp2 agent` only
+        "refit_after_s",
+    ):
         if getattr(args, name, None) is not None:
             query[name] = getattr(args, name)
     config = replace(

@@ -57,14 +57,11 @@ METRIC_FIELDS = [
     "reward_loss",
     "pi_entropy",
     "wall_s",
-    # Seconds since the previous row spent outside acting and updating (a row's episode, then
-    # what follows it: a remote source's round and the checkpoint land in the next row).
-    "select_s",
-    "reward_fit_s",
-    "eval_s",
-    "checkpoint_s",
 ]
 TIMED_PARTS = ("select", "reward_fit", "eval", "checkpoint")
+# Columns PART_s: seconds since the previous row spent outside acting and updating (a row's
+# episode, then what follows it: a remote source's round and the checkpoint land in the next row).
+METRIC_FIELDS += [f"{part}_s" for part in TIMED_PARTS]
 
 
 @dataclass

@@ -22,6 +22,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from benchmarks.live_loop import _run, _settings  # noqa: E402
 from tests.service_helpers import Service  # noqa: E402
 
 
@@ -32,6 +33,9 @@ def main() -> None:
     parser.add_argument("--env-steps", type=int, default=6000)
     parser.add_argument("--budget", type=int, default=60)
     parser.add_argument("--per-round", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--first-round", type=int, default=2000)
+    parser.add_argument("--round-every", type=int, default=1000)
     parser.add_argument(
         "--refit-after-s", type=float, help="the agent's option (0: fit every label at once)"
     )
@@ -50,25 +54,16 @@ def main() -> None:
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )  # fmt: skip
-    settings = [
-        "--task", args.task, "--seed", "0", "--env-steps", str(args.env_steps),
-        "--budget", str(args.budget), "--queries-per-round", str(args.per_round),
-        "--first-round-env-step", "2000", "--seed-env-steps", "2000",
-        "--round-every-env-steps", "1000", "--threads", "1", "--no-progress",
-    ]  # fmt: skip
+    settings = _settings(args)
     if args.refit_after_s is not None:
         settings += ["--refit-after-s", str(args.refit_after_s)]
     try:
-        with (args.out / "agent.log").open("ab") as log:
-            subprocess.run(
-                [py, "-m", "agent.cli", "agent", *settings, "--server", svc.url,
-                 "--out", str(args.out / "http")],
-                cwd=ROOT,
-                env={**os.environ, "UBP2_TOKEN": agent_token},
-                stdout=log,
-                stderr=log,
-                check=True,
-            )  # fmt: skip
+        _run(
+            [py, "-m", "agent.cli", "agent", *settings, "--server", svc.url,
+             "--out", str(args.out / "http")],
+            env={"UBP2_TOKEN": agent_token},
+            log=args.out / "agent.log",
+        )  # fmt: skip
     finally:
         teacher.send_signal(signal.SIGINT)
         teacher.wait(timeout=30)

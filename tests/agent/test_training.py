@@ -177,6 +177,19 @@ class _LosingUploads(TeacherFeedback):
         return list(query_ids)
 
 
+def _count_fits(trainer: Trainer) -> list[int]:
+    """The number of labels at each reward fit the trainer makes from now on."""
+    fitted = []
+    fit = trainer.agent.train_reward
+
+    def counting(buffer, **kw):
+        fitted.append(len(trainer.agent.labels))
+        return fit(buffer, **kw)
+
+    trainer.agent.train_reward = counting
+    return fitted
+
+
 class _Trickling(TeacherFeedback):
     """A remote source whose answers come one per poll, as people's do."""
 
@@ -191,14 +204,7 @@ class _Trickling(TeacherFeedback):
 def test_labels_from_people_are_fitted_a_round_at_a_time(tmp_path, refit_after_s, fits):
     config = _short_config(refit_after_s=refit_after_s)  # rounds of 20, then 10: budget 30
     trainer = Trainer(config, tmp_path, _Trickling(make_teacher("oracle", seed=0)))
-    fitted = []
-    fit = trainer.agent.train_reward
-
-    def counting(buffer, **kw):
-        fitted.append(len(trainer.agent.labels))
-        return fit(buffer, **kw)
-
-    trainer.agent.train_reward = counting
+    fitted = _count_fits(trainer)
     summary = trainer.run()
     assert summary["labels_used"] == 30 and len(trainer.agent.labels) == 30
     # a round's worth (20) fitted together, the last 10 at the switch; with no time allowed,
@@ -224,11 +230,7 @@ class _AnswersTheLastRoundAtTheEnd(_Trickling):
 def test_labels_that_come_at_the_end_are_fitted_before_the_run_ends(tmp_path):
     config = _short_config(refit_after_s=1e9)
     trainer = Trainer(config, tmp_path, _AnswersTheLastRoundAtTheEnd(make_teacher("oracle", 0)))
-    fitted = []
-    fit = trainer.agent.train_reward
-    trainer.agent.train_reward = lambda buffer, **kw: (
-        fitted.append(len(trainer.agent.labels)) or fit(buffer, **kw)
-    )
+    fitted = _count_fits(trainer)
     summary = trainer.run()
     assert summary["labels_used"] == 30 and fitted == [20, 30]
     assert trainer.state.unfitted_labels == 0
