@@ -208,8 +208,9 @@ class Trainer:
                         self._keep_checkpoint()
         if hasattr(self.feedback, "finish"):
             self._learn_from(self.feedback.finish(), final=True)
-            self._save_checkpoint()
-        summary = self._summary()
+            with self._timed("checkpoint"):
+                self._save_checkpoint()
+        summary = self._summary(time.perf_counter() - started)
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary
 
@@ -430,7 +431,10 @@ class Trainer:
         with (self.out / "metrics.csv").open("a", newline="") as f:
             csv.DictWriter(f, METRIC_FIELDS, extrasaction="ignore").writerow(row)
 
-    def _summary(self) -> dict:
+    def _summary(self, finished_wall_s: float) -> dict:
+        """The run's totals. `wall_s` is the clock at the last metrics row, as in the CSV;
+        `finished_wall_s` adds what came after it (the last checkpoint, and a remote run's
+        last fit), and `after_last_row_s` says which part that time went to."""
         rows = list(csv.DictReader((self.out / "metrics.csv").open()))
         evals = [row for row in rows if row["eval_success"]]
         return {
@@ -444,6 +448,8 @@ class Trainer:
             "final_eval_success": float(evals[-1]["eval_success"]) if evals else None,
             "final_reward_accuracy": float(evals[-1]["reward_accuracy"]) if evals else None,
             "wall_s": round(self.state.wall_s, 1),
+            "finished_wall_s": round(finished_wall_s, 1),
+            "after_last_row_s": {part: round(self._spent[part], 2) for part in TIMED_PARTS},
         }
 
     def _save_checkpoint(self) -> None:

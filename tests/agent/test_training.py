@@ -80,6 +80,9 @@ def test_run_respects_the_budget_switches_to_the_policy_and_logs_everything(tmp_
     assert sum(x > 0 for x in spent["reward_fit"]) >= 2
     assert [x > 0 for x in spent["eval"]] == [bool(r["eval_success"]) for r in rows]
     assert any(float(r["checkpoint_s"]) > 0 for r in rows)
+    after = summary["after_last_row_s"]  # the last checkpoint is saved after the last row
+    assert after["checkpoint"] > 0 and after["eval"] == after["select"] == 0
+    assert summary["finished_wall_s"] >= summary["wall_s"] + after["checkpoint"] - 0.1
     assert json.loads((tmp_path / "config.json").read_text())["query"]["budget"] == 30
     assert (tmp_path / "checkpoint" / "agent.pt").exists()
     assert len(trainer.agent.labels) == 30
@@ -234,6 +237,7 @@ def test_labels_that_come_at_the_end_are_fitted_before_the_run_ends(tmp_path):
     summary = trainer.run()
     assert summary["labels_used"] == 30 and fitted == [20, 30]
     assert trainer.state.unfitted_labels == 0
+    assert summary["after_last_row_s"]["reward_fit"] > 0  # the last fit, after the last row
 
 
 def test_pairs_the_source_could_not_store_are_withdrawn_at_the_next_round(tmp_path):
