@@ -296,6 +296,13 @@ def encode_clip(frames: np.ndarray, path: Path, config: RenderConfig) -> ClipInf
 
     H.264 goes into MP4 with the index up front (`+faststart`) so browsers start playing before
     the download ends; pixel format yuv420p, the one every browser decodes.
+
+    Muxing is `bitexact`: without it WebM gets a random track id, so the same frames gave a
+    different VP9 file each time; with it they give the same file, and a clip re-uploaded after
+    a restart is the stored one (the service keys clips by SHA-256). H.264 files can still
+    differ: at 224 px wide, x264's macroblock-tree lookahead made the bitstream vary with the
+    heap's state (one encoder thread did not help; `no-mbtree` did, at 38% more bytes for the
+    same CRF, so it is left on). Frames, not files, are what to compare.
     """
     import av
 
@@ -306,7 +313,9 @@ def encode_clip(frames: np.ndarray, path: Path, config: RenderConfig) -> ClipInf
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part")
-    options = {"movflags": "+faststart"} if container_format == "mp4" else {}
+    options = {"fflags": "+bitexact"}
+    if container_format == "mp4":
+        options["movflags"] = "+faststart"
     with av.open(str(tmp), mode="w", format=container_format, options=options) as container:
         stream = container.add_stream(encoder, rate=config.fps)
         stream.width = frames.shape[2]

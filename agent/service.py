@@ -154,7 +154,7 @@ def _render_worker(server, token, experiment_id, task, seed, render, jobs, resul
             try:
                 segments = (job.first, job.second)
                 frames = [renderer.render(seg.context, seg.snapshots) for seg in segments]
-                # compared as pixels, not as files: encoded bytes are not stable across runs
+                # compared as pixels, not as files: H.264 bytes are not stable across encodes
                 if np.array_equal(frames[0], frames[1]):
                     raise IdenticalClipsError(
                         "both segments render to the same frames; not asked (withdrawn at the "

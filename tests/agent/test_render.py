@@ -113,6 +113,9 @@ def test_clip_is_decodable_at_expected_size_and_frame_count(codec, tmp_path):
     decoded = decode_clip(clip.path)
     assert decoded.shape == (50, 224, 224, 3)
     assert clip.frame_count == 50 and clip.num_bytes == len(clip.path.read_bytes())
+    if codec == "vp9":  # the same frames, the same file (x264's are not: `encode_clip`)
+        again = [encode_clip(frames, tmp_path / f"again{i}.webm", config) for i in range(2)]
+        assert {c.sha256 for c in again} == {clip.sha256}
     mse = np.mean((decoded.astype(np.float64) - frames) ** 2)
     assert 10 * np.log10(255**2 / mse) > 28  # PSNR: the pictures survived the encoder
     if codec == "h264":
