@@ -392,6 +392,7 @@ def _cmd_bench_learning(args: argparse.Namespace) -> int:
     from agent.core.config import METHOD_PRESETS
     from agent.envs.tasks import canonical_task
     from agent.errors import unknown_choice
+    from agent.runlock import in_use
     from agent.teachers import TEACHERS
 
     for method in args.methods:
@@ -411,9 +412,13 @@ def _cmd_bench_learning(args: argparse.Namespace) -> int:
         train_options=args.train_options,
     )
     pending = grid.pending(args.results)
-    print(
-        f"{len(grid.jobs) - len(pending)} of {len(grid.jobs)} runs finished; {len(pending)} to go"
-    )
+    finished = len(grid.jobs) - len(pending)
+    # a run another process is writing (a second grid over the same results) is left to it
+    elsewhere = [job for job in pending if in_use(job.folder(args.results))]
+    pending = [job for job in pending if job not in elsewhere]
+    print(f"{finished} of {len(grid.jobs)} runs finished; {len(pending)} to go")
+    for job in elsewhere:
+        print(f"running in another process, skipped: {job.task} {job.label} seed {job.seed}")
     if args.dry_run or not pending:
         for job in pending:
             print(f"  {job.task} {job.label} seed {job.seed}")

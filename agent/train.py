@@ -32,6 +32,7 @@ from agent.envs.types import PreferenceEnv
 from agent.errors import ConfigError
 from agent.feedback import FeedbackSource
 from agent.preferences import QueryPair
+from agent.runlock import LOCK_NAME, lock_run_folder
 
 log = logging.getLogger(__name__)
 
@@ -142,6 +143,17 @@ class Trainer:
     ) -> None:
         self.config = config.validate()
         self.out = Path(out_dir)
+        self._lock = lock_run_folder(self.out)  # held while this trainer writes the folder
+        try:
+            self._setup(feedback, resume, progress)
+        except BaseException:
+            self.close()
+            raise
+
+    def _setup(
+        self, feedback: FeedbackSource, resume: bool, progress: ProgressCallback | None
+    ) -> None:
+        config = self.config
         self.feedback = feedback
         # A remote source (people) is asked at episode ends, with a checkpoint right after,
         # so a resumed run knows every pair it ever put in front of them.
@@ -164,7 +176,6 @@ class Trainer:
         self._random = np.random.default_rng(r.seed + 3)
         self._spent = dict.fromkeys(TIMED_PARTS, 0.0)
         self._unfitted_since = time.monotonic()  # of the first label not fitted yet
-        self.out.mkdir(parents=True, exist_ok=True)
         if resume and (self.out / "checkpoint" / "trainer.json").exists():
             self._load_checkpoint()
             if not (self.out / "config.json").exists():  # a branch: its own settings
@@ -177,8 +188,22 @@ class Trainer:
     def _write_config(self) -> None:
         (self.out / "config.json").write_text(json.dumps(self.config.to_dict(), indent=2))
 
+    def close(self) -> None:
+        """Release the run folder (`run()` does at its end, however it ends)."""
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
     # --- the loop -----------------------------------------------------------------------
     def run(self) -> dict:
+        if self._lock is None:
+            self._lock = lock_run_folder(self.out)
+        try:
+            return self._run()
+        finally:
+            self.close()
+
+    def _run(self) -> dict:
         r, s = self.config.run, self.state
         started = time.perf_counter() - s.wall_s
         while s.env_step < r.env_steps:
@@ -544,7 +569,7 @@ def unbranch(out: Path) -> None:
     """Remove what `branch` (and a trainer that could not load it) put in `out`."""
     out = Path(out)
     shutil.rmtree(out / "checkpoint", ignore_errors=True)
-    for name in ("metrics.csv", "branched_from.json", "config.json"):
+    for name in ("metrics.csv", "branched_from.json", "config.json", LOCK_NAME):
         (out / name).unlink(missing_ok=True)
 
 

@@ -336,6 +336,19 @@ def test_grid_runs_what_is_missing_and_resumes_without_redoing(tmp_path):
     assert (ubp2 / "metrics.csv").stat().st_mtime_ns == stamp
 
 
+def test_grid_leaves_a_run_another_process_is_writing_to_it(tmp_path, hold_run_folder, capsys):
+    results = tmp_path / "results"
+    grid = _toy_grid(methods=("ubp2", "mbp"))
+    hold_run_folder(grid.jobs[0].folder(results))  # ubp2: a second grid over the same results
+    argv = ["bench", "learning", "--tasks", "toy-reach", "--methods", "ubp2", "mbp",
+            "--seeds", "0", "--env-steps", "300", "--results", str(results)]  # fmt: skip
+    assert main([*argv, "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "0 of 2 runs finished; 1 to go" in out
+    assert "running in another process, skipped: toy-reach ubp2 seed 0" in out
+    assert "  toy-reach mbp seed 0" in out and "  toy-reach ubp2 seed 0" not in out
+
+
 def test_reevaluate_replays_kept_checkpoints_as_the_trainer_evaluates_and_resumes(tmp_path):
     results, out = tmp_path / "results", tmp_path / "again"
     grid = _toy_grid(methods=("ubp2",), more_options=" --keep-checkpoints")

@@ -12,6 +12,7 @@ from agent.core.config import task_defaults
 from agent.errors import ConfigError
 from agent.feedback import TeacherFeedback
 from agent.preferences import Answer, Choice
+from agent.runlock import RunFolderInUseError
 from agent.teachers import make_teacher
 from agent.train import METRIC_FIELDS, Trainer, branch
 
@@ -87,6 +88,29 @@ def test_run_respects_the_budget_switches_to_the_policy_and_logs_everything(tmp_
     assert (tmp_path / "checkpoint" / "agent.pt").exists()
     assert len(trainer.agent.labels) == 30
     assert trainer.agent.tuner.budget_left == 0.0  # every query asked: optimism has faded out
+
+
+def test_a_run_folder_in_use_by_another_process_is_refused_and_left_as_it_is(
+    tmp_path, hold_run_folder
+):
+    (tmp_path / "metrics.csv").write_text("the other run's rows\n")
+    holder = hold_run_folder(tmp_path)
+    feedback = TeacherFeedback(make_teacher("oracle", seed=0))
+    for resume in (False, True):
+        with pytest.raises(
+            RunFolderInUseError, match=f"in use by another run \\(pid {holder.pid}\\)"
+        ):
+            Trainer(_short_config(), tmp_path, feedback, resume=resume)
+    assert (tmp_path / "metrics.csv").read_text() == "the other run's rows\n"
+    assert not (tmp_path / "config.json").exists()
+    holder.kill()  # a run that dies, however it dies, frees its folder
+    holder.wait()
+    trainer = Trainer(_short_config(env_steps=200), tmp_path, feedback)
+    with pytest.raises(RunFolderInUseError):  # and a trainer holds it while it writes
+        Trainer(_short_config(), tmp_path, feedback, resume=True)
+    trainer.run()
+    Trainer(_short_config(env_steps=400), tmp_path, feedback, resume=True).run()  # freed at the end
+    assert int(_rows(tmp_path)[-1]["env_step"]) == 400
 
 
 def test_resume_continues_without_repeating_or_losing_labels(tmp_path):

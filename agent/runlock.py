@@ -1,0 +1,62 @@
+"""One process per run folder.
+
+A second trainer on a folder in use (a second `ubp2 bench learning` over the same grid,
+`ubp2 train --resume` or `ubp2 agent` in another terminal) would append its rows to the same
+`metrics.csv` and replace the other's checkpoints, and a fresh run would start that file anew.
+So a trainer holds an exclusive `flock` on `<run folder>/run.lock` while it writes there; the
+kernel releases it when the process ends, however it ends, so a crashed run never leaves the
+folder locked. No torch here: the grid asks `in_use` before it starts a run.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+from pathlib import Path
+from typing import IO
+
+from agent.errors import ConfigError
+
+LOCK_NAME = "run.lock"
+
+
+class RunFolderInUseError(ConfigError):
+    """Another process is writing this run folder."""
+
+
+def lock_run_folder(folder: Path) -> IO[str]:
+    """Take the folder's lock, or raise RunFolderInUseError naming the process that holds it.
+
+    Keep the returned file open for as long as the run writes; closing it releases the lock.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    handle = (folder / LOCK_NAME).open("a+")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "unknown"
+        handle.close()
+        raise RunFolderInUseError(
+            f"{folder} is in use by another run (pid {holder}); let it finish or stop it, "
+            "then resume, or give this run another folder"
+        ) from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"{os.getpid()}\n")
+    handle.flush()
+    return handle
+
+
+def in_use(folder: Path) -> bool:
+    """Whether some process holds `folder`'s lock now."""
+    path = Path(folder) / LOCK_NAME
+    if not path.exists():
+        return False
+    with path.open("a") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+    return False  # closing the file released the lock just taken
