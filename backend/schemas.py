@@ -5,9 +5,9 @@ Plain pydantic, no server imports, so the agent's HTTP client may import it too.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 Role = Literal["agent", "annotator", "teacher", "researcher"]
 Choice = Literal["left", "right", "equal", "skip"]
@@ -15,9 +15,40 @@ Preference = Literal["a", "b", "equal", "skip"]
 ExperimentStatus = Literal["running", "paused", "finished"]
 Key = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.:-]+$")
 
+DB_INT_MAX = 2**31 - 1
+"""The largest whole number every supported database keeps in an integer column (PostgreSQL's
+`integer`): ids, steps and cursors above it are refused as bad input before any query."""
+Id = Annotated[int, Field(ge=1, le=DB_INT_MAX)]
+Step = Annotated[int, Field(ge=0, le=DB_INT_MAX)]
+
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """A request body: unknown fields, NaN and infinities are refused, and so is the NUL
+    character in any text (PostgreSQL cannot store it), nested values included."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _storable(cls, value: Any) -> Any:
+        _check_storable(value)
+        return value
+
+
+def _check_storable(value: Any) -> None:
+    if isinstance(value, str):
+        if "\x00" in value:
+            raise ValueError("text must not contain the NUL character")
+    elif isinstance(value, float):
+        if value != value or value in (float("inf"), float("-inf")):
+            raise ValueError("numbers must be finite (no NaN or Infinity)")
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            _check_storable(key)
+            _check_storable(item)
+    elif isinstance(value, list | tuple):
+        for item in value:
+            _check_storable(item)
 
 
 # --- accounts -------------------------------------------------------------------------------
@@ -94,9 +125,9 @@ class ClipMeta(Strict):
     height: int = Field(ge=16, le=4096)
     codec: Literal["h264", "vp9"]
     task: str = Field(min_length=1, max_length=64)
-    seed: int | None = None
-    env_step_start: int = Field(ge=0)
-    env_step_end: int = Field(ge=0)
+    seed: Step | None = None
+    env_step_start: Step
+    env_step_end: Step
     camera: str | None = Field(None, max_length=64)
     checkpoint: str | None = Field(None, max_length=256)
     # Hidden from annotators; readable by the teacher role.
@@ -129,11 +160,11 @@ class ClipOut(BaseModel):
 
 class PairCreate(Strict):
     key: str = Key
-    clip_a: int = Field(description="clip id")
-    clip_b: int = Field(description="clip id")
+    clip_a: Id = Field(description="clip id")
+    clip_b: Id = Field(description="clip id")
     score: float = Field(description="the agent's selection score; highest is asked first")
     uncertainty: float | None = None
-    round: int | None = Field(None, ge=0)
+    round: Step | None = None
     gold: bool = False
 
 
@@ -174,10 +205,10 @@ class RetireOut(BaseModel):
 
 
 class NextRequest(Strict):
-    exclude: list[int] = Field(
+    exclude: list[Id] = Field(
         default_factory=list, max_length=20, description="pair ids the client already holds"
     )
-    experiment_id: int | None = None
+    experiment_id: Id | None = None
     gold_only: bool = Field(False, description="teacher role: only gold pairs' teacher slots")
 
 
@@ -217,9 +248,9 @@ class NextOut(BaseModel):
 
 class LabelCreate(Strict):
     submission_id: str = Key
-    pair_id: int
+    pair_id: Id
     choice: Choice
-    left_clip_id: int = Field(description="the clip the annotator saw on the left")
+    left_clip_id: Id = Field(description="the clip the annotator saw on the left")
     answer_ms: int | None = Field(None, ge=0, le=24 * 3600 * 1000)
 
 
@@ -239,7 +270,7 @@ class LabelOut(BaseModel):
 
 
 class UndoRequest(Strict):
-    label_id: int | None = Field(None, description="default: your most recent label")
+    label_id: Id | None = Field(None, description="default: your most recent label")
 
 
 class UndoOut(BaseModel):

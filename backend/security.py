@@ -125,7 +125,7 @@ def clip_url(key: bytes, clip_id: int, ttl_seconds: float) -> str:
 
 
 def check_clip_signature(key: bytes, clip_id: int, expires: int, sig: str) -> None:
-    if not hmac.compare_digest(sign_clip(key, clip_id, expires), sig):
+    if not hmac.compare_digest(sign_clip(key, clip_id, expires).encode(), sig.encode()):
         raise HTTPException(status.HTTP_403_FORBIDDEN, "This clip link is not valid.")
     if expires < time.time():
         raise HTTPException(

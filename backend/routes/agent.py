@@ -25,7 +25,7 @@ from sqlalchemy import insert, select, update
 from backend import clips, db, queue, schemas
 from backend.errors import describe
 from backend.models import Clip, ClipOracle, Experiment, Lease, Metric, Pair
-from backend.routes.common import engine, experiment_or_404, experiment_out, settings
+from backend.routes.common import IdPath, engine, experiment_or_404, experiment_out, settings
 from backend.security import Principal, requires
 
 router = APIRouter(prefix="/api/agent", tags=["agent"])
@@ -70,7 +70,7 @@ async def create_experiment(body: schemas.ExperimentCreate, request: Request, ag
 
 
 @router.get("/experiments/{experiment_id}", response_model=schemas.ExperimentOut)
-async def get_experiment(experiment_id: int, request: Request, agent: Agent):
+async def get_experiment(experiment_id: IdPath, request: Request, agent: Agent):
     """One of your experiments."""
     with db.read(engine(request)) as conn:
         return experiment_out(experiment_or_404(conn, experiment_id, agent))
@@ -78,7 +78,7 @@ async def get_experiment(experiment_id: int, request: Request, agent: Agent):
 
 @router.patch("/experiments/{experiment_id}", response_model=schemas.ExperimentOut)
 async def update_experiment(
-    experiment_id: int, body: schemas.ExperimentUpdate, request: Request, agent: Agent
+    experiment_id: IdPath, body: schemas.ExperimentUpdate, request: Request, agent: Agent
 ):
     """Pause, resume or finish an experiment, or change its description."""
     with db.write(engine(request)) as conn:
@@ -101,7 +101,7 @@ async def update_experiment(
     },
 )
 async def upload_clip(
-    experiment_id: int,
+    experiment_id: IdPath,
     request: Request,
     agent: Agent,
     meta: Annotated[str, Form(description="ClipMeta as JSON")],
@@ -198,7 +198,9 @@ def _pair_out(row) -> schemas.PairOut:
     response_model=schemas.PairBatchOut,
     summary="Create pairs of stored clips; a key seen before returns the existing pair",
 )
-async def create_pairs(experiment_id: int, body: schemas.PairBatch, request: Request, agent: Agent):
+async def create_pairs(
+    experiment_id: IdPath, body: schemas.PairBatch, request: Request, agent: Agent
+):
     now = time.time()
     with db.write(engine(request)) as conn:
         exp = experiment_or_404(conn, experiment_id, agent)
@@ -285,7 +287,7 @@ async def create_pairs(experiment_id: int, body: schemas.PairBatch, request: Req
 
 @router.get("/experiments/{experiment_id}/pairs", response_model=list[schemas.PairOut])
 async def list_pairs(
-    experiment_id: int,
+    experiment_id: IdPath,
     request: Request,
     agent: Agent,
     status_: Annotated[
@@ -308,7 +310,7 @@ async def list_pairs(
     summary="Withdraw pairs no longer worth asking about (labelled pairs stay labelled)",
 )
 async def retire_pairs(
-    experiment_id: int, body: schemas.RetireRequest, request: Request, agent: Agent
+    experiment_id: IdPath, body: schemas.RetireRequest, request: Request, agent: Agent
 ):
     now = time.time()
     with db.write(engine(request)) as conn:
@@ -336,10 +338,12 @@ async def retire_pairs(
     summary="Labels after a cursor, final ones only (past their undo window); long-polls",
 )
 async def label_feed(
-    experiment_id: int,
+    experiment_id: IdPath,
     request: Request,
     agent: Agent,
-    after: Annotated[int, Query(ge=0, description="the cursor of the previous answer")] = 0,
+    after: Annotated[
+        int, Query(ge=0, le=schemas.DB_INT_MAX, description="the cursor of the previous answer")
+    ] = 0,
     wait: Annotated[float, Query(ge=0, le=300, description="seconds to wait for labels")] = 0,
     limit: Annotated[int, Query(ge=1, le=5000)] = 1000,
 ):
@@ -375,14 +379,20 @@ async def label_feed(
 
 @router.post("/experiments/{experiment_id}/metrics", response_model=schemas.MetricsOut)
 async def post_metrics(
-    experiment_id: int, body: schemas.MetricsBatch, request: Request, agent: Agent
+    experiment_id: IdPath, body: schemas.MetricsBatch, request: Request, agent: Agent
 ):
     """Training metrics for the dashboard: records with `env_step` and any numbers."""
     now = time.time()
     for i, record in enumerate(body.records):
         step = record.get("env_step")
-        if not isinstance(step, int) or step < 0:
-            raise HTTPException(422, f"records.{i}: needs env_step, a whole number ≥ 0")
+        if (
+            not isinstance(step, int)
+            or isinstance(step, bool)
+            or not 0 <= step <= schemas.DB_INT_MAX
+        ):
+            raise HTTPException(
+                422, f"records.{i}: needs env_step, a whole number from 0 to {schemas.DB_INT_MAX}"
+            )
     with db.write(engine(request)) as conn:
         experiment_or_404(conn, experiment_id, agent)
         conn.execute(

@@ -13,7 +13,7 @@ from sqlalchemy.exc import IntegrityError
 
 from backend import db, queue, schemas
 from backend.models import Annotator, ClipOracle, Experiment, Label, Pair
-from backend.routes.common import conflict, engine, label_out, pair_view, settings
+from backend.routes.common import IdPath, conflict, engine, label_out, pair_view, settings
 from backend.security import Principal, requires
 
 router = APIRouter(prefix="/api/annotator", tags=["annotator"])
@@ -148,7 +148,7 @@ async def me(request: Request, who: Labeller):
     response_model=schemas.OracleOut,
     summary="The true returns of a pair's clips (teacher role only)",
 )
-async def oracle(pair_id: int, request: Request, who: Teacher):
+async def oracle(pair_id: IdPath, request: Request, who: Teacher):
     with db.read(engine(request)) as conn:
         pair = conn.execute(
             select(Pair.id, Pair.clip_a_id, Pair.clip_b_id).where(Pair.id == pair_id)

@@ -11,7 +11,7 @@ from sqlalchemy import select
 
 from backend import clips, db
 from backend.models import Clip
-from backend.routes.common import engine, settings
+from backend.routes.common import IdPath, engine, settings
 from backend.security import check_clip_signature
 
 router = APIRouter(tags=["clips"])
@@ -24,7 +24,7 @@ router = APIRouter(tags=["clips"])
     responses={206: {"description": "partial content"}, 403: {"description": "bad or old link"}},
 )
 async def get_clip(
-    clip_id: int,
+    clip_id: IdPath,
     request: Request,
     expires: Annotated[int, Query()],
     sig: Annotated[str, Query(max_length=64)],

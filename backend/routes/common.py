@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
-from fastapi import HTTPException, Request, status
+from typing import Annotated
+
+from fastapi import HTTPException, Path, Request, status
 from sqlalchemy import Connection, select
 
 from backend import queue, schemas
 from backend.models import Experiment
 from backend.security import Principal, clip_url
+
+IdPath = Annotated[int, Path(ge=1, le=schemas.DB_INT_MAX, description="an id")]
+"""An id in a route's path: outside what the database stores it is a 422, not a 500."""
 
 
 def engine(request: Request):

@@ -11,7 +11,7 @@ from sqlalchemy import select, update
 from backend import db, schemas, stats
 from backend.accounts import AccountError, create_account
 from backend.models import Annotator, Experiment, Metric
-from backend.routes.common import engine, experiment_or_404, experiment_out
+from backend.routes.common import IdPath, engine, experiment_or_404, experiment_out
 from backend.security import Principal, requires
 
 router = APIRouter(prefix="/api/researcher", tags=["researcher"])
@@ -47,9 +47,15 @@ async def create_annotator(body: schemas.AnnotatorCreate, request: Request, who:
 
 @router.patch("/annotators/{annotator_id}", response_model=schemas.AnnotatorOut)
 async def update_annotator(
-    annotator_id: int, body: schemas.AnnotatorUpdate, request: Request, who: Researcher
+    annotator_id: IdPath, body: schemas.AnnotatorUpdate, request: Request, who: Researcher
 ):
     """Deactivate or reactivate an account (its token stops working within seconds)."""
+    if annotator_id == who.id and not body.active:
+        raise HTTPException(
+            status.HTTP_409_CONFLICT,
+            "You cannot deactivate your own account: nobody could then reactivate it from here. "
+            "Another researcher can, or `ubp2 token deactivate --name NAME` on the server.",
+        )
     with db.write(engine(request)) as conn:
         result = conn.execute(
             update(Annotator).where(Annotator.id == annotator_id).values(active=body.active)
@@ -71,7 +77,7 @@ async def list_experiments(request: Request, who: Researcher):
 
 @router.patch("/experiments/{experiment_id}", response_model=schemas.ExperimentOut)
 async def update_experiment(
-    experiment_id: int, body: schemas.ExperimentUpdate, request: Request, who: Researcher
+    experiment_id: IdPath, body: schemas.ExperimentUpdate, request: Request, who: Researcher
 ):
     """Pause, resume or finish any experiment, or change its description."""
     with db.write(engine(request)) as conn:
@@ -83,7 +89,7 @@ async def update_experiment(
 
 
 @router.get("/experiments/{experiment_id}/stats", response_model=schemas.StatsOut)
-async def experiment_stats(experiment_id: int, request: Request, who: Researcher):
+async def experiment_stats(experiment_id: IdPath, request: Request, who: Researcher):
     """Budget, label rate, queue depth, answer times, skip/equal rates, agreement, position bias."""
     with db.read(engine(request)) as conn:
         exp = experiment_or_404(conn, experiment_id)
@@ -92,7 +98,7 @@ async def experiment_stats(experiment_id: int, request: Request, who: Researcher
 
 @router.get("/experiments/{experiment_id}/labels/timeline", response_model=schemas.TimelineOut)
 async def label_timeline(
-    experiment_id: int,
+    experiment_id: IdPath,
     request: Request,
     who: Researcher,
     points: Annotated[int, Query(ge=2, le=5000)] = 400,
@@ -105,7 +111,7 @@ async def label_timeline(
 
 
 @router.get("/experiments/{experiment_id}/metrics", response_model=list[schemas.MetricRecord])
-async def experiment_metrics(experiment_id: int, request: Request, who: Researcher):
+async def experiment_metrics(experiment_id: IdPath, request: Request, who: Researcher):
     """The agent's training metrics, in env-step order."""
     with db.read(engine(request)) as conn:
         experiment_or_404(conn, experiment_id)
@@ -122,7 +128,7 @@ async def experiment_metrics(experiment_id: int, request: Request, who: Research
     summary="Every label with its provenance, one JSON object per line",
     response_class=StreamingResponse,
 )
-async def export_jsonl(experiment_id: int, request: Request, who: Researcher):
+async def export_jsonl(experiment_id: IdPath, request: Request, who: Researcher):
     with db.read(engine(request)) as conn:
         exp = experiment_or_404(conn, experiment_id)
         rows = list(stats.export_rows(conn, exp))
@@ -138,7 +144,7 @@ async def export_jsonl(experiment_id: int, request: Request, who: Researcher):
     summary="Every label with its provenance, as a Parquet file",
     response_class=Response,
 )
-async def export_parquet(experiment_id: int, request: Request, who: Researcher):
+async def export_parquet(experiment_id: IdPath, request: Request, who: Researcher):
     with db.read(engine(request)) as conn:
         exp = experiment_or_404(conn, experiment_id)
         rows = list(stats.export_rows(conn, exp))

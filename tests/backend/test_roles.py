@@ -86,6 +86,17 @@ def test_a_deactivated_account_is_refused(api):
 
 
 @pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_a_researcher_cannot_lock_themselves_out(api):
+    me = api.ids["researcher"]
+    url = f"/api/researcher/annotators/{me}"
+    r = api.client.patch(url, headers=api.as_("researcher"), json={"active": False})
+    assert r.status_code == 409 and "your own account" in r.json()["detail"]
+    assert api.get("/api/researcher/annotators", "researcher").status_code == 200  # still in
+    r = api.client.patch(url, headers=api.as_("researcher"), json={"active": True})
+    assert r.status_code == 200 and r.json()["active"] is True
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
 def test_a_made_up_token_is_refused_with_a_readable_message(api):
     r = api.get("/api/annotator/me", "ubp2_not-a-token")
     assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"

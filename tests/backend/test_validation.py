@@ -6,7 +6,7 @@ import pytest
 
 from tests.service_helpers import seed_experiment
 
-pytestmark = pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+pytestmark = pytest.mark.parametrize("database_url", ["sqlite", "postgresql"], indirect=True)
 
 
 def test_malformed_json_is_422_with_a_message(api):
@@ -75,3 +75,47 @@ def test_long_poll_wait_is_bounded(api):
     exp, _ = seed_experiment(api.agent_client(), pairs=1)
     r = api.get(f"/api/agent/experiments/{exp['id']}/labels", "agent", params={"wait": 9999})
     assert r.status_code == 422 and "wait" in r.json()["detail"]
+
+
+def test_what_a_database_cannot_store_is_refused_before_it_is_tried(api):
+    """Ids beyond the integer columns, NUL in text (PostgreSQL), NaN and Infinity."""
+    exp, _ = seed_experiment(api.agent_client(), pairs=1)
+    base = f"/api/agent/experiments/{exp['id']}"
+    huge = 2**31
+    for url in (f"/api/agent/experiments/{huge}", f"{base}/labels?after={huge}"):
+        r = api.get(url, "agent")
+        assert r.status_code == 422, (url, r.text)
+    r = api.get(f"/api/agent/experiments/{2**70}", "agent")
+    assert r.status_code == 422
+    body = dict(submission_id="s", pair_id=huge, choice="left", left_clip_id=1)
+    r = api.post("/api/annotator/labels", "annotator", json=body)
+    assert r.status_code == 422 and "pair_id" in r.json()["detail"]
+    r = api.post("/api/annotator/next", "annotator", json={"exclude": [2**63]})
+    assert r.status_code == 422 and "exclude" in r.json()["detail"]
+    pair = dict(key="k", clip_a=huge, clip_b=1)
+    r = api.post(f"{base}/pairs", "agent", json={"pairs": [pair]})
+    assert r.status_code == 422 and "clip_a" in r.json()["detail"]
+    r = api.post(f"{base}/metrics", "agent", json={"records": [{"env_step": huge}]})
+    assert r.status_code == 422 and "env_step" in r.json()["detail"]
+
+    good = dict(name="e2", task="door-close-v3", method="ubp2", budget=5)
+    for field, bad in (("task", "door\x00"), ("description", "a\x00b")):
+        r = api.post("/api/agent/experiments", "agent", json={**good, field: bad})
+        assert r.status_code == 422 and "NUL" in r.json()["detail"], r.text
+    headers = {**api.as_("agent"), "content-type": "application/json"}
+    for config in (b'{"x": NaN}', b'{"x": [1, {"y": Infinity}]}'):
+        content = b'{"name": "e3", "task": "t", "method": "m", "budget": 5, "config": ' + config
+        r = api.client.post("/api/agent/experiments", headers=headers, content=content + b"}")
+        assert r.status_code == 422 and "finite" in r.json()["detail"], r.text
+    content = b'{"records": [{"env_step": 1, "loss": NaN}]}'
+    r = api.client.post(f"{base}/metrics", headers=headers, content=content)
+    assert r.status_code == 422 and "finite" in r.json()["detail"]
+    names = [e["name"] for e in api.get("/api/researcher/experiments", "researcher").json()]
+    assert names == [exp["name"]]  # nothing half-stored
+    assert api.post("/api/agent/experiments", "agent", json=good).status_code == 201
+
+
+def test_a_clip_link_with_a_mangled_signature_is_refused(api):
+    seed_experiment(api.agent_client(), pairs=1)
+    r = api.client.get("/clips/1", params={"expires": 2**40, "sig": "é" * 24})
+    assert r.status_code == 403 and "not valid" in r.json()["detail"]
