@@ -10,5 +10,6 @@ def describe(errors) -> str:
             parts.append("the body is not valid JSON")
             continue
         where = ".".join(str(p) for p in err.get("loc", ()) if p != "body") or "body"
-        parts.append(f"{where}: {err.get('msg', 'invalid')}")
+        message = err.get("msg", "invalid").removeprefix("Value error, ")  # our own checks
+        parts.append(f"{where}: {message}")
     return "; ".join(parts)

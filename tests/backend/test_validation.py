@@ -101,7 +101,8 @@ def test_what_a_database_cannot_store_is_refused_before_it_is_tried(api):
     good = dict(name="e2", task="door-close-v3", method="ubp2", budget=5)
     for field, bad in (("task", "door\x00"), ("description", "a\x00b")):
         r = api.post("/api/agent/experiments", "agent", json={**good, field: bad})
-        assert r.status_code == 422 and "NUL" in r.json()["detail"], r.text
+        assert r.status_code == 422, r.text
+        assert r.json()["detail"] == f"{field}: text must not contain the NUL character"
     headers = {**api.as_("agent"), "content-type": "application/json"}
     for config in (b'{"x": NaN}', b'{"x": [1, {"y": Infinity}]}'):
         content = b'{"name": "e3", "task": "t", "method": "m", "budget": 5, "config": ' + config
