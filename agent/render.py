@@ -300,9 +300,10 @@ def encode_clip(frames: np.ndarray, path: Path, config: RenderConfig) -> ClipInf
     Muxing is `bitexact`: without it WebM gets a random track id, so the same frames gave a
     different VP9 file each time; with it they give the same file, and a clip re-uploaded after
     a restart is the stored one (the service keys clips by SHA-256). H.264 files can still
-    differ: at 224 px wide, x264's macroblock-tree lookahead made the bitstream vary with the
-    heap's state (one encoder thread did not help; `no-mbtree` did, at 38% more bytes for the
-    same CRF, so it is left on). Frames, not files, are what to compare.
+    differ: in a process that had stepped a MuJoCo env, the same 224 x 224 frames gave a
+    different bitstream from one encode to the next (not at 256 x 256; one encoder thread did
+    not help; turning off x264's macroblock tree did, at 38% more bytes for the same CRF, so it
+    is left on). Frames, not files, are what to compare.
     """
     import av
 
