@@ -357,6 +357,11 @@ def _add_bench_commands(sub) -> None:
         "(default: 'reevaluate' beside --results)",
     )
     report.set_defaults(run=_cmd_bench_report)
+    status = kinds.add_parser(
+        "status", help="each run: finished, running or stopped; how far; how long to go"
+    )
+    status.add_argument("--results", type=Path, default=Path("benchmarks/results/learning"))
+    status.set_defaults(run=_cmd_bench_status)
     again = kinds.add_parser(
         "reevaluate",
         help="re-play kept checkpoints with more evaluation episodes on shared goals",
@@ -438,6 +443,14 @@ def _cmd_bench_learning(args: argparse.Namespace) -> int:
     for job in failed:
         print(f"failed: {job.task} {job.label} seed {job.seed} (see its train.log)")
     return 1 if failed else 0
+
+
+def _cmd_bench_status(args: argparse.Namespace) -> int:
+    from agent.bench.status import collect, render
+
+    runs = collect(args.results)
+    print(render(runs) if runs else f"no runs under {args.results}")
+    return 0
 
 
 def _cmd_bench_report(args: argparse.Namespace) -> int:

@@ -349,6 +349,51 @@ def test_grid_leaves_a_run_another_process_is_writing_to_it(tmp_path, hold_run_f
     assert "  toy-reach mbp seed 0" in out and "  toy-reach ubp2 seed 0" not in out
 
 
+def _fake_run(folder: Path, rows: list[tuple[int, float, str, str]], target: int, done=False):
+    """A run folder as the trainer leaves it: rows of (env step, wall s, phase, eval)."""
+    folder.mkdir(parents=True)
+    with (folder / "metrics.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, METRIC_FIELDS, restval="")
+        writer.writeheader()
+        for step, wall, phase, success in rows:
+            writer.writerow(
+                dict(env_step=step, wall_s=wall, phase=phase, eval_success=success, labels_used=7)
+            )
+    (folder / "config.json").write_text(json.dumps({"run": {"env_steps": target}}))
+    if done:
+        (folder / "summary.json").write_text(json.dumps({"env_steps": target}))
+
+
+def test_status_tells_finished_running_and_stopped_runs_and_the_time_to_go(
+    tmp_path, hold_run_folder, capsys
+):
+    results = tmp_path / "results"
+    pace = [(10_000, 3600.0, "plan", "0.333"), (12_500, 4500.0, "plan", ""),
+            (15_000, 5400.0, "plan", "")]  # fmt: skip
+    _fake_run(results / "door-close-v3" / "ubp2" / "seed0", pace, 100_000)
+    _fake_run(results / "door-close-v3" / "ubp2" / "seed1", pace, 100_000)
+    hold_run_folder(results / "door-close-v3" / "ubp2" / "seed1")
+    end = [(100_000, 7200.0, "policy", "1.000")]
+    _fake_run(results / "door-close-v3" / "pebble@mistake" / "seed2", end, 100_000, done=True)
+    short = [(50_000, 1800.0, "policy", "0.500")]  # a summary of a shorter run: not finished
+    _fake_run(results / "window-close-v3" / "mbp" / "seed0", short, 100_000, done=False)
+
+    assert main(["bench", "status", "--results", str(results)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    rows = {tuple(line.split()[:3]): line.split() for line in lines[1:-1]}
+    # 5,000 env steps in 1,800 s: 1.00 h per 10k, and 85,000 steps to go take 8.5 h
+    stopped = rows["door-close-v3", "ubp2", "0"]  # wall 1.50 h, 1.00 h per 10k, 8.5 h to go
+    assert stopped[3:5] == ["stopped", "15,000"] and stopped[-4:] == ["1.50", "1.00", "8.5", "h"]
+    assert rows["door-close-v3", "ubp2", "1"][3] == "running"
+    assert stopped[7:11] == ["plan", "7", "10k:", "0.33"]  # phase, labels, last evaluation
+    finished = rows["door-close-v3", "pebble@mistake", "2"]
+    assert finished[3] == "finished" and finished[-1] == "-"
+    assert rows["window-close-v3", "mbp", "0"][3] == "stopped"
+    assert lines[-1] == "1 finished, 1 running, 2 stopped"
+    assert main(["bench", "status", "--results", str(tmp_path / "none")]) == 0
+    assert "no runs under" in capsys.readouterr().out
+
+
 def test_reevaluate_replays_kept_checkpoints_as_the_trainer_evaluates_and_resumes(tmp_path):
     results, out = tmp_path / "results", tmp_path / "again"
     grid = _toy_grid(methods=("ubp2",), more_options=" --keep-checkpoints")
