@@ -51,6 +51,16 @@ def parse_label(label: str) -> tuple[str, str]:
     return method, teacher or "oracle"
 
 
+def run_key(folder: Path) -> tuple[str, str, int]:
+    """(task, label, seed) of a run folder `RESULTS/TASK/LABEL/seedS`, as `Job.folder` names it."""
+    return folder.parent.parent.name, folder.parent.name, int(folder.name.removeprefix("seed"))
+
+
+def read_json(path: Path) -> dict:
+    """A run's `summary.json` or `config.json`; {} if it is not there (yet)."""
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
 @dataclass(frozen=True)
 class Job:
     task: str

@@ -11,13 +11,12 @@ seeds, so that a new task's first runs do not hide the comparison on the finishe
 from __future__ import annotations
 
 import csv
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from agent.bench.grid import parse_label
+from agent.bench.grid import parse_label, read_json, run_key
 from agent.bench.stats import iqm, mean_ranks, stratified_bootstrap_ci
 
 ORDER = ("ubp2", "mbp", "pebble", "rune", "mrn")
@@ -112,13 +111,13 @@ def load(results: Path) -> Results:
             for r in rows
             if r.get("phase") == "plan" and r.get("episode_success") not in (None, "")
         ]
-        summary_path = folder / "summary.json"
-        summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+        summary = read_json(folder / "summary.json")
+        task, label, seed = run_key(folder)
         out.runs.append(
             Run(
-                task=folder.parent.parent.name,
-                label=folder.parent.name,
-                seed=int(folder.name.removeprefix("seed")),
+                task=task,
+                label=label,
+                seed=seed,
                 evals=evals,
                 accuracy=accuracy,
                 env_steps=int(rows[-1]["env_step"]),

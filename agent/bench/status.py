@@ -11,10 +11,10 @@ Reads run folders only, like `report`.
 from __future__ import annotations
 
 import csv
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from agent.bench.grid import read_json, run_key
 from agent.runlock import in_use
 
 RECENT_ENV_STEPS = 5_000
@@ -52,8 +52,8 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
         rows = list(csv.DictReader(metrics.open()))
         if not rows:
             continue
-        config = _json(folder / "config.json")
-        summary = _json(folder / "summary.json")
+        config = read_json(folder / "config.json")
+        summary = read_json(folder / "summary.json")
         target = config.get("run", {}).get("env_steps")
         last = rows[-1]
         step, wall = int(last["env_step"]), float(last["wall_s"] or 0.0)
@@ -69,9 +69,7 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
         pace = (wall - float(first["wall_s"] or 0.0)) / span if span > 0 else None
         out.append(
             RunStatus(
-                task=folder.parent.parent.name,
-                label=folder.parent.name,
-                seed=int(folder.name.removeprefix("seed")),
+                *run_key(folder),
                 state=state,
                 env_step=step,
                 target=target,
@@ -85,10 +83,6 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
             )
         )
     return out
-
-
-def _json(path: Path) -> dict:
-    return json.loads(path.read_text()) if path.exists() else {}
 
 
 def render(runs: list[RunStatus], recent_env_steps: int = RECENT_ENV_STEPS) -> str:

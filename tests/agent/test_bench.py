@@ -349,7 +349,7 @@ def test_grid_leaves_a_run_another_process_is_writing_to_it(tmp_path, hold_run_f
     assert "  toy-reach mbp seed 0" in out and "  toy-reach ubp2 seed 0" not in out
 
 
-def _fake_run(folder: Path, rows: list[tuple[int, float, str, str]], target: int, done=False):
+def _run_folder(folder: Path, rows: list[tuple[int, float, str, str]], target: int, done=False):
     """A run folder as the trainer leaves it: rows of (env step, wall s, phase, eval)."""
     folder.mkdir(parents=True)
     with (folder / "metrics.csv").open("w", newline="") as f:
@@ -370,13 +370,13 @@ def test_status_tells_finished_running_and_stopped_runs_and_the_time_to_go(
     results = tmp_path / "results"
     pace = [(10_000, 3600.0, "plan", "0.333"), (12_500, 4500.0, "plan", ""),
             (15_000, 5400.0, "plan", "")]  # fmt: skip
-    _fake_run(results / "door-close-v3" / "ubp2" / "seed0", pace, 100_000)
-    _fake_run(results / "door-close-v3" / "ubp2" / "seed1", pace, 100_000)
+    _run_folder(results / "door-close-v3" / "ubp2" / "seed0", pace, 100_000)
+    _run_folder(results / "door-close-v3" / "ubp2" / "seed1", pace, 100_000)
     hold_run_folder(results / "door-close-v3" / "ubp2" / "seed1")
     end = [(100_000, 7200.0, "policy", "1.000")]
-    _fake_run(results / "door-close-v3" / "pebble@mistake" / "seed2", end, 100_000, done=True)
+    _run_folder(results / "door-close-v3" / "pebble@mistake" / "seed2", end, 100_000, done=True)
     short = [(50_000, 1800.0, "policy", "0.500")]  # a summary of a shorter run: not finished
-    _fake_run(results / "window-close-v3" / "mbp" / "seed0", short, 100_000, done=False)
+    _run_folder(results / "window-close-v3" / "mbp" / "seed0", short, 100_000, done=False)
 
     assert main(["bench", "status", "--results", str(results)]) == 0
     lines = capsys.readouterr().out.splitlines()
