@@ -295,6 +295,26 @@ class AgentConfig:
             raise ConfigError("refit labels and refit seconds must be >= 0")
         if min(self.optim.reward_epochs, self.baseline.reward_epochs) < 1:
             raise ConfigError("reward epochs (passes of each re-fit) must be >= 1")
+        r, q = self.run, self.query
+        at_least_one = {
+            "env steps": r.env_steps,
+            "action repeat": r.action_repeat,
+            "threads": r.threads,
+            "evaluation interval (env steps)": r.eval_every_env_steps,
+            "checkpoint interval (env steps)": r.checkpoint_every_env_steps,
+            "queries per round": q.queries_per_round,
+            "round interval (env steps)": q.round_every_env_steps,
+            "segment length": q.segment_length,
+        }
+        for name, value in at_least_one.items():
+            if value < 1:
+                raise ConfigError(f"{name} must be >= 1, got {value}")
+        if not 0 <= r.seed < 2**31:
+            raise ConfigError(f"seed must be from 0 to {2**31 - 1}, got {r.seed}")
+        if min(r.seed_env_steps, r.eval_episodes, q.first_round_env_step) < 0:
+            raise ConfigError(
+                "seed env steps, evaluation episodes and the first round must be >= 0"
+            )
         return self
 
 

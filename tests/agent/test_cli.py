@@ -37,6 +37,26 @@ def test_bad_settings_give_one_line_exit_2_and_no_traceback(args, names, tmp_pat
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--env-steps", "0"], "env steps must be >= 1, got 0"),
+        (["--threads", "0"], "threads must be >= 1, got 0"),
+        (["--seed", "-1"], "seed must be from 0 to 2147483647, got -1"),
+        (["--action-repeat", "0"], "action repeat must be >= 1, got 0"),
+        (["--queries-per-round", "0"], "queries per round must be >= 1, got 0"),
+        (["--round-every-env-steps", "0"], "round interval (env steps) must be >= 1, got 0"),
+    ],
+)
+def test_bad_run_settings_are_one_line_errors_before_anything_is_written(
+    args, message, tmp_path, capsys
+):
+    out = tmp_path / "run"
+    assert main(["train", "--task", "toy-reach", *args, "--out", str(out), "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [f"ubp2: error: {message}"]
+    assert not out.exists()
+
+
 def test_missing_codec_exits_2(monkeypatch, capsys, tmp_path):
     from agent import render
 
