@@ -53,8 +53,8 @@ async def update_annotator(
     if annotator_id == who.id and not body.active:
         raise HTTPException(
             status.HTTP_409_CONFLICT,
-            "You cannot deactivate your own account: nobody could then reactivate it from here. "
-            "Another researcher can, or `ubp2 token deactivate --name NAME` on the server.",
+            "You cannot deactivate your own account (nobody could reactivate it from here); "
+            "another researcher can, or an operator with `ubp2 token deactivate --name NAME`.",
         )
     with db.write(engine(request)) as conn:
         result = conn.execute(
