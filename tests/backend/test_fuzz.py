@@ -29,8 +29,8 @@ def test_no_input_makes_the_service_fail(api):
             database=None,
             suppress_health_check=list(HealthCheck),
         )
-        def call(case):
-            for role in ROLES:
+        def call(case):  # an unhandled exception in a route also fails it: the in-process
+            for role in ROLES:  # client raises it (with the generated case) instead of a 500
                 response = case.call(headers=api.as_(role))
                 if response.status_code >= 500:
                     failures.append((role, case.method, case.formatted_path, response.text))
