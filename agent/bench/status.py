@@ -3,18 +3,28 @@
 A grid of 100k-step runs takes hours per run, so while one goes its user wants to know, without
 opening CSVs: which runs are finished, which are being written now (a trainer holds the run
 folder's lock, `agent/runlock.py`) and which stopped part-way and wait for the grid command to
-resume them; how far each is; and how long the rest would take at the pace of its last few
-thousand environment steps (a run's pace changes at the budget switch, so this is a guide).
-Reads run folders only, like `report`.
+resume them; how far each is; and how long the rest would take.
+
+A run's pace changes at the budget switch: while it plans and asks for labels, a model-based
+run takes 2 to 9 times as long per env step as after it, when it acts with π (medians of the
+committed runs: 2 to 3 on door-close, 3 to 4 on window-close, 7 to 9 on door-open, which
+re-fits 2,000 labels every 1,000 env steps). So the time
+to go counts the steps up to the switch at the run's own recent pace, and the steps after it at
+the pace that finished runs of the same task and method kept after their switch (any teacher or
+seed). Without such runs, and for a run past its switch, it is all at the recent pace. It is a
+guide: the pace also follows how many runs share the cores. Reads run folders only, like
+`report`.
 """
 
 from __future__ import annotations
 
 import csv
+import math
+import statistics
 from dataclasses import dataclass
 from pathlib import Path
 
-from agent.bench.grid import read_json, run_key
+from agent.bench.grid import parse_label, read_json, run_key
 from agent.runlock import in_use
 
 RECENT_ENV_STEPS = 5_000
@@ -37,12 +47,48 @@ class RunStatus:
     """(env step, success) of the latest evaluation."""
     wall_s: float
     recent_s_per_step: float | None
+    switch_step: int | None = None
+    """The env step the budget is spent at: the finished run's, or for one still asking, when
+    its settings say the last round falls."""
+    after_switch_s_per_step: float | None = None
+    """After its switch: this run's pace once finished; for one still asking, the median
+    of the finished runs of the same task and method."""
 
     @property
     def to_go_s(self) -> float | None:
         if self.state == "finished" or self.target is None or self.recent_s_per_step is None:
             return None
-        return max(0, self.target - self.env_step) * self.recent_s_per_step
+        left = max(0, self.target - self.env_step)
+        if (
+            self.switch_step is None
+            or self.after_switch_s_per_step is None
+            or self.env_step >= self.switch_step  # past it (or still asking after it: unknown)
+        ):
+            return left * self.recent_s_per_step
+        asking = min(left, max(0, self.switch_step - self.env_step))
+        return asking * self.recent_s_per_step + (left - asking) * self.after_switch_s_per_step
+
+
+def planned_switch_step(config: dict) -> int | None:
+    """When the last round of a run's budget falls, from its settings (`train.py` asks its
+    first round at max(first_round_env_step, seed_env_steps), then one every
+    round_every_env_steps); None if its config.json lacks them."""
+    run, query = config.get("run", {}), config.get("query", {})
+    try:
+        rounds = math.ceil(query["budget"] / query["queries_per_round"])
+        first = max(query["first_round_env_step"], run["seed_env_steps"])
+        return first + (rounds - 1) * query["round_every_env_steps"]
+    except (KeyError, TypeError, ZeroDivisionError):
+        return None
+
+
+def _pace(rows: list[dict]) -> float | None:
+    """Seconds per env step from the first of `rows` to the last."""
+    if len(rows) < 2:
+        return None
+    span = int(rows[-1]["env_step"]) - int(rows[0]["env_step"])
+    wall = float(rows[-1]["wall_s"] or 0.0) - float(rows[0]["wall_s"] or 0.0)
+    return wall / span if span > 0 else None
 
 
 def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[RunStatus]:
@@ -64,9 +110,8 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
         else:
             state = "stopped"
         evals = [r for r in rows if r.get("eval_success")]
-        first = next(r for r in rows if int(r["env_step"]) >= step - recent_env_steps)
-        span = step - int(first["env_step"])
-        pace = (wall - float(first["wall_s"] or 0.0)) / span if span > 0 else None
+        recent = [r for r in rows if int(r["env_step"]) >= step - recent_env_steps]
+        after = [r for r in rows if r.get("phase") == "policy"]
         out.append(
             RunStatus(
                 *run_key(folder),
@@ -79,9 +124,25 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
                 if evals
                 else None,
                 wall_s=wall,
-                recent_s_per_step=pace,
+                recent_s_per_step=_pace(recent),
+                switch_step=summary.get("budget_switch_env_step")
+                if state == "finished"
+                else planned_switch_step(config),
+                after_switch_s_per_step=_pace(after) if state == "finished" else None,
             )
         )
+    for run in out:
+        if run.state == "finished" or run.phase == "policy":
+            continue
+        method = parse_label(run.label)[0]
+        paces = [
+            r.after_switch_s_per_step
+            for r in out
+            if r.state == "finished"
+            and r.after_switch_s_per_step is not None
+            and (r.task, parse_label(r.label)[0]) == (run.task, method)
+        ]
+        run.after_switch_s_per_step = statistics.median(paces) if paces else None
     return out
 
 
@@ -98,6 +159,7 @@ def render(runs: list[RunStatus], recent_env_steps: int = RECENT_ENV_STEPS) -> s
         "last eval",
         "wall h",
         f"h / 10k (last {recent_env_steps // 1000}k)",
+        "h / 10k after switch",
         "to go",
     )
     lines = [head]
@@ -105,6 +167,8 @@ def render(runs: list[RunStatus], recent_env_steps: int = RECENT_ENV_STEPS) -> s
         target = f" / {r.target:,}" if r.target is not None else ""
         last_eval = f"{r.last_eval[0] // 1000}k: {r.last_eval[1]:.2f}" if r.last_eval else "-"
         pace = f"{r.recent_s_per_step * 10_000 / 3600:.2f}" if r.recent_s_per_step else "-"
+        after = r.after_switch_s_per_step
+        after = f"{after * 10_000 / 3600:.2f}" if after is not None else "-"
         to_go = f"{r.to_go_s / 3600:.1f} h" if r.to_go_s is not None else "-"
         lines.append(
             (
@@ -118,6 +182,7 @@ def render(runs: list[RunStatus], recent_env_steps: int = RECENT_ENV_STEPS) -> s
                 last_eval,
                 f"{r.wall_s / 3600:.2f}",
                 pace,
+                after,
                 to_go,
             )
         )

@@ -349,7 +349,9 @@ def test_grid_leaves_a_run_another_process_is_writing_to_it(tmp_path, hold_run_f
     assert "  toy-reach mbp seed 0" in out and "  toy-reach ubp2 seed 0" not in out
 
 
-def _run_folder(folder: Path, rows: list[tuple[int, float, str, str]], target: int, done=False):
+def _run_folder(
+    folder: Path, rows: list[tuple[int, float, str, str]], target: int, done=False, **config
+):
     """A run folder as the trainer leaves it: rows of (env step, wall s, phase, eval)."""
     folder.mkdir(parents=True)
     with (folder / "metrics.csv").open("w", newline="") as f:
@@ -359,9 +361,12 @@ def _run_folder(folder: Path, rows: list[tuple[int, float, str, str]], target: i
             writer.writerow(
                 dict(env_step=step, wall_s=wall, phase=phase, eval_success=success, labels_used=7)
             )
-    (folder / "config.json").write_text(json.dumps({"run": {"env_steps": target}}))
+    run = {"env_steps": target, **config.pop("run", {})}
+    (folder / "config.json").write_text(json.dumps({"run": run, **config}))
     if done:
-        (folder / "summary.json").write_text(json.dumps({"env_steps": target}))
+        switch = next((step for step, _, phase, _ in rows if phase == "policy"), None)
+        summary = {"env_steps": target, "budget_switch_env_step": switch}
+        (folder / "summary.json").write_text(json.dumps(summary))
 
 
 def test_status_tells_finished_running_and_stopped_runs_and_the_time_to_go(
@@ -382,8 +387,10 @@ def test_status_tells_finished_running_and_stopped_runs_and_the_time_to_go(
     lines = capsys.readouterr().out.splitlines()
     rows = {tuple(line.split()[:3]): line.split() for line in lines[1:-1]}
     # 5,000 env steps in 1,800 s: 1.00 h per 10k, and 85,000 steps to go take 8.5 h
+    # (no finished run of door-close UBP2 to take a pace after the switch from)
     stopped = rows["door-close-v3", "ubp2", "0"]  # wall 1.50 h, 1.00 h per 10k, 8.5 h to go
-    assert stopped[3:5] == ["stopped", "15,000"] and stopped[-4:] == ["1.50", "1.00", "8.5", "h"]
+    assert stopped[3:5] == ["stopped", "15,000"]
+    assert stopped[-5:] == ["1.50", "1.00", "-", "8.5", "h"]
     assert rows["door-close-v3", "ubp2", "1"][3] == "running"
     assert stopped[7:11] == ["plan", "7", "10k:", "0.33"]  # phase, labels, last evaluation
     finished = rows["door-close-v3", "pebble@mistake", "2"]
@@ -392,6 +399,38 @@ def test_status_tells_finished_running_and_stopped_runs_and_the_time_to_go(
     assert lines[-1] == "1 finished, 1 running, 2 stopped"
     assert main(["bench", "status", "--results", str(tmp_path / "none")]) == 0
     assert "no runs under" in capsys.readouterr().out
+
+
+def test_status_counts_the_steps_after_the_switch_at_the_pace_finished_runs_kept(tmp_path, capsys):
+    results = tmp_path / "results"
+    # budget 500 in rounds of 50 every 5,000 env steps from 4,000: the last round is at 49,000
+    settings = dict(
+        run={"seed_env_steps": 4_000},
+        query={"budget": 500, "queries_per_round": 50, "first_round_env_step": 4_000,
+               "round_every_env_steps": 5_000},
+    )  # fmt: skip
+    # planning at 1.00 h per 10k env steps
+    asking = [(10_000, 3600.0, "plan", "0.333"), (15_000, 5400.0, "plan", "")]
+    _run_folder(results / "door-close-v3" / "ubp2" / "seed1", asking, 100_000, **settings)
+    # finished runs of the same task and method, any teacher: 0.10 and 0.30 h per 10k after
+    # their switch (median 0.20); a window-close run and an MBP run do not count
+    for label, hours in (("ubp2", 0.1), ("ubp2@mistake", 0.3), ("mbp", 5.0)):
+        end = 9000.0 + 5 * 3600 * hours
+        after = [(50_000, 9000.0, "policy", ""), (100_000, end, "policy", "1.0")]
+        _run_folder(results / "door-close-v3" / label / "seed0", after, 100_000, done=True)
+    slow = [(50_000, 9000.0, "policy", ""), (100_000, 99_000.0, "policy", "1.0")]
+    _run_folder(results / "window-close-v3" / "ubp2" / "seed0", slow, 100_000, done=True)
+    # past its switch a run goes at its own recent pace
+    acting = [(55_000, 7200.0, "policy", "1.0"), (60_000, 7380.0, "policy", "")]
+    _run_folder(results / "door-close-v3" / "ubp2" / "seed2", acting, 100_000, **settings)
+
+    assert main(["bench", "status", "--results", str(results)]) == 0
+    rows = {tuple(line.split()[:3]): line.split() for line in capsys.readouterr().out.splitlines()}
+    # 34,000 steps to the switch at 1.00 h per 10k, then 51,000 at 0.20: 3.40 + 1.02 = 4.4 h
+    assert rows["door-close-v3", "ubp2", "1"][-5:] == ["1.50", "1.00", "0.20", "4.4", "h"]
+    assert rows["door-close-v3", "ubp2@mistake", "0"][-3:] == ["-", "0.30", "-"]  # finished
+    # 40,000 steps at 0.10 h per 10k; no pace after the switch is shown for it
+    assert rows["door-close-v3", "ubp2", "2"][-4:] == ["0.10", "-", "0.4", "h"]
 
 
 def test_reevaluate_replays_kept_checkpoints_as_the_trainer_evaluates_and_resumes(tmp_path):
