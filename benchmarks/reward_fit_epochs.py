@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -21,9 +21,9 @@ from pathlib import Path
 import torch
 
 from agent.core.config import AgentConfig
-from agent.feedback import TeacherFeedback
-from agent.teachers import make_teacher
-from agent.train import Trainer
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.scratch_run import ask_one_round, resume_copy
 
 
 def main() -> None:
@@ -36,22 +36,11 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     base = AgentConfig.from_dict(json.loads((args.run / "config.json").read_text()))
     config = replace(base, run=replace(base.run, threads=args.threads))
-    shutil.rmtree(args.out, ignore_errors=True)
-    # a copy of the run (the trainer resumes from it and appends to its metrics)
-    shutil.copytree(
-        args.run,
-        args.out,
-        ignore=shutil.ignore_patterns("train.log", "summary.json", "checkpoints"),
+    trainer, feedback = resume_copy(
+        args.run, args.out, config, base.run.teacher, teacher_seed=base.run.seed + 17
     )
-    feedback = TeacherFeedback(make_teacher(base.run.teacher, seed=base.run.seed + 17))
-    trainer = Trainer(config, args.out, feedback, resume=True)
     agent, buffer = trainer.agent, trainer.buffer
-    pairs = agent.select_queries(
-        buffer, config.query.queries_per_round, trainer.state.next_query_id
-    )
-    feedback.submit(pairs, buffer)
-    for pair, answer in zip(pairs, feedback.poll(), strict=True):
-        agent.labels.add(pair, answer)
+    ask_one_round(trainer, feedback)
     rows = [
         dict(epoch=0, train_accuracy=None, heldout=round(trainer._reward_accuracy(), 4), fit_s=0.0)
     ]

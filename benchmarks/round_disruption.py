@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -25,9 +25,10 @@ import torch
 
 from agent.core.config import AgentConfig
 from agent.envs import make_env
-from agent.feedback import TeacherFeedback
-from agent.teachers import make_teacher
 from agent.train import Trainer
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.scratch_run import ask_one_round, resume_copy
 
 
 def evaluate(trainer: Trainer, episodes: int, planning: bool, seed: int) -> float:
@@ -73,11 +74,7 @@ def main() -> None:
             optim=replace(base.optim, reward_trains_encoder=trains_encoder),
         )
         work = args.out / f"encoder-{trains_encoder}"
-        shutil.rmtree(work, ignore_errors=True)
-        # a copy of the run (the trainer resumes from it and appends to its metrics)
-        shutil.copytree(args.run, work, ignore=shutil.ignore_patterns("train.log", "summary.json"))
-        feedback = TeacherFeedback(make_teacher("oracle", seed=base.run.seed))
-        trainer = Trainer(config, work, feedback, resume=True)
+        trainer, feedback = resume_copy(args.run, work, config, "oracle", base.run.seed)
         agent, buffer = trainer.agent, trainer.buffer
         rng = np.random.default_rng(0)
         idx = rng.integers(0, buffer.size, size=2000)
@@ -88,11 +85,7 @@ def main() -> None:
         row["pi_before"] = evaluate(trainer, args.episodes, False, eval_seed)
         row["accuracy_before"] = trainer._reward_accuracy()
         z0, q0 = probe(trainer, obs)
-        count = config.query.queries_per_round
-        pairs = agent.select_queries(buffer, count, trainer.state.next_query_id)
-        feedback.submit(pairs, buffer)
-        for pair, answer in zip(pairs, feedback.poll(), strict=True):
-            agent.labels.add(pair, answer)
+        ask_one_round(trainer, feedback)
         t0 = time.perf_counter()
         fit = agent.train_reward(buffer)
         row["fit_s"] = time.perf_counter() - t0
