@@ -6,18 +6,26 @@ A second trainer on a folder in use (a second `ubp2 bench learning` over the sam
 So a trainer holds an exclusive `flock` on `<run folder>/run.lock` while it writes there; the
 kernel releases it when the process ends, however it ends, so a crashed run never leaves the
 folder locked. No torch here: the grid asks `in_use` before it starts a run.
+
+`in_use` finds out by taking the lock for a moment, so a trainer that starts in that moment
+would find the folder locked; `lock_run_folder` therefore tries for `WAIT_S` before it gives up.
+A trainer holds the lock for the hours its run takes, so the wait costs a refused second
+trainer a second and nothing else.
 """
 
 from __future__ import annotations
 
 import fcntl
 import os
+import time
 from pathlib import Path
 from typing import IO
 
 from agent.errors import ConfigError
 
 LOCK_NAME = "run.lock"
+WAIT_S = 1.0
+"""How long `lock_run_folder` keeps trying a lock held by someone else."""
 
 
 class RunFolderInUseError(ConfigError):
@@ -32,9 +40,15 @@ def lock_run_folder(folder: Path) -> IO[str]:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     handle = (folder / LOCK_NAME).open("a+")
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
+    deadline = time.monotonic() + WAIT_S
+    while True:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            break
+        except BlockingIOError:
+            if time.monotonic() < deadline:
+                time.sleep(0.02)
+                continue
         handle.seek(0)
         holder = handle.read().strip() or "unknown"
         handle.close()

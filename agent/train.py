@@ -205,6 +205,9 @@ class Trainer:
 
     def _run(self) -> dict:
         r, s = self.config.run, self.state
+        done = self.out / "summary.json"
+        if s.env_step >= r.env_steps and done.exists():  # resumed when already finished
+            return json.loads(done.read_text())
         started = time.perf_counter() - s.wall_s
         while s.env_step < r.env_steps:
             row = self._episode()

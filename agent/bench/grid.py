@@ -23,6 +23,8 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from agent.runlock import in_use
+
 log = logging.getLogger(__name__)
 
 # RUNE's smaller per-task budgets and queries per session (../shared/FACTS.md); the round
@@ -155,7 +157,8 @@ class Grid:
 
 
 Reporter = Callable[[str, Job], None]
-"""Told of each run's progress: ("start" | "submitted" | "done" | "failed (CODE)", job)."""
+"""Told of each run's progress: ("start" | "submitted" | "done" | "failed (CODE)" |
+"... skipped", job)."""
 
 
 def _quiet(event: str, job: Job) -> None:
@@ -173,7 +176,13 @@ def run_local(
     threads: int,
     report: Reporter = _quiet,
 ) -> dict[Job, int]:
-    """Run `jobs` as up to `parallel` subprocesses; returns each job's exit status."""
+    """Run `jobs` as up to `parallel` subprocesses; returns each job's exit status.
+
+    A run is looked at again just before it starts, since another grid over the same results
+    may have finished it, or be writing it, since `jobs` was made: such a run is skipped
+    (reported, and not in the returned statuses). So is one whose trainer found its folder
+    taken by another process at its start.
+    """
     pending = list(jobs)
     running: list[tuple[subprocess.Popen, Job, object]] = []
     status: dict[Job, int] = {}
@@ -182,6 +191,12 @@ def run_local(
             while pending and len(running) < parallel:
                 job = pending.pop(0)
                 out = job.folder(results)
+                if job.finished(results):
+                    report("finished by another process, skipped", job)
+                    continue
+                if in_use(out):
+                    report("running in another process, skipped", job)
+                    continue
                 out.mkdir(parents=True, exist_ok=True)
                 logfile = (out / "train.log").open("a")
                 proc = subprocess.Popen(
@@ -195,6 +210,9 @@ def run_local(
                     continue
                 logfile.close()
                 running.remove((proc, job, logfile))
+                if proc.returncode != 0 and in_use(job.folder(results)):
+                    report("running in another process, skipped", job)  # it started first
+                    continue
                 status[job] = proc.returncode
                 report("done" if proc.returncode == 0 else f"failed ({proc.returncode})", job)
     finally:  # an interrupted grid stops its runs; each resumes from its checkpoint later

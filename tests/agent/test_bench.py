@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agent.bench import grid as grid_module
 from agent.bench.grid import Grid, Job, parse_label, run_local
 from agent.bench.report import Curve, _figure, build, load
 from agent.bench.stats import iqm, mean_ranks, stratified_bootstrap_ci
@@ -347,6 +348,40 @@ def test_grid_leaves_a_run_another_process_is_writing_to_it(tmp_path, hold_run_f
     assert "0 of 2 runs finished; 1 to go" in out
     assert "running in another process, skipped: toy-reach ubp2 seed 0" in out
     assert "  toy-reach mbp seed 0" in out and "  toy-reach ubp2 seed 0" not in out
+
+
+def test_grid_looks_again_before_each_run_so_two_grids_share_one_list(
+    tmp_path, hold_run_folder, monkeypatch
+):
+    """Two grids over one results folder make their lists when they start; by the time one
+    reaches a run, the other may have finished it or be writing it."""
+    results = tmp_path / "results"
+    jobs = _toy_grid(methods=("ubp2", "mbp", "pebble")).pending(results)  # a list made now
+    ubp2, mbp = jobs[0].folder(results), jobs[1].folder(results)
+    ubp2.mkdir(parents=True)
+    (ubp2 / "summary.json").write_text(json.dumps({"env_steps": 300}))  # finished since
+    hold_run_folder(mbp)  # and being written since
+    events: list[tuple[str, str]] = []
+    status = run_local(jobs, results, 1, 1, report=lambda e, j: events.append((e, j.method)))
+    assert events == [
+        ("finished by another process, skipped", "ubp2"),
+        ("running in another process, skipped", "mbp"),
+        ("start", "pebble"),
+        ("done", "pebble"),
+    ]
+    assert status == {jobs[2]: 0}
+    assert not (ubp2 / "metrics.csv").exists() and not (mbp / "metrics.csv").exists()
+    # A trainer that finds its folder taken as it starts (the other grid started the run in
+    # the same moment, after this one looked) is told apart from a failed run.
+    rune = _toy_grid(methods=("rune",)).jobs[0]
+    hold_run_folder(rune.folder(results))
+    looks = [False]  # the look before the start misses the other process; later ones see it
+    real = grid_module.in_use
+    monkeypatch.setattr(grid_module, "in_use", lambda f: looks.pop() if looks else real(f))
+    events.clear()
+    assert run_local([rune], results, 1, 1, report=lambda e, j: events.append((e, j.method))) == {}
+    assert events == [("start", "rune"), ("running in another process, skipped", "rune")]
+    assert "in use by another run" in (rune.folder(results) / "train.log").read_text()
 
 
 def _run_folder(

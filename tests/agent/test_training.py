@@ -1,7 +1,10 @@
 """The training loop on the toy task: budget, switch, metrics, checkpoints and resume."""
 
 import csv
+import fcntl
 import json
+import os
+import threading
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,7 +15,7 @@ from agent.core.config import task_defaults
 from agent.errors import ConfigError
 from agent.feedback import TeacherFeedback
 from agent.preferences import Answer, Choice
-from agent.runlock import RunFolderInUseError
+from agent.runlock import LOCK_NAME, RunFolderInUseError, in_use, lock_run_folder
 from agent.teachers import make_teacher
 from agent.train import METRIC_FIELDS, Trainer, branch
 
@@ -111,6 +114,30 @@ def test_a_run_folder_in_use_by_another_process_is_refused_and_left_as_it_is(
     trainer.run()
     Trainer(_short_config(env_steps=400), tmp_path, feedback, resume=True).run()  # freed at the end
     assert int(_rows(tmp_path)[-1]["env_step"]) == 400
+
+
+def test_a_look_at_a_run_folder_does_not_turn_away_the_run_starting_there(tmp_path):
+    # `in_use` (the grid's and `bench status`'s look) takes the lock for a moment; a trainer
+    # starting in that moment waits for it instead of refusing the folder
+    assert not in_use(tmp_path)
+    look = (tmp_path / LOCK_NAME).open("a")
+    fcntl.flock(look, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    threading.Timer(0.2, look.close).start()
+    handle = lock_run_folder(tmp_path)
+    assert (tmp_path / LOCK_NAME).read_text() == f"{os.getpid()}\n" and in_use(tmp_path)
+    handle.close()
+    assert not in_use(tmp_path)
+
+
+def test_resuming_a_finished_run_leaves_its_files_as_they_were(tmp_path):
+    # (a grid resumes every run it is given; its summary keeps the times of the real finish)
+    feedback = TeacherFeedback(make_teacher("oracle", seed=0))
+    summary = Trainer(_short_config(env_steps=200), tmp_path, feedback).run()
+    files = ("summary.json", "metrics.csv", "config.json")
+    before = {name: (tmp_path / name).read_bytes() for name in files}
+    again = Trainer(_short_config(env_steps=200), tmp_path, feedback, resume=True).run()
+    assert again == summary == json.loads(before["summary.json"])
+    assert {name: (tmp_path / name).read_bytes() for name in files} == before
 
 
 def test_resume_continues_without_repeating_or_losing_labels(tmp_path):
