@@ -8,12 +8,11 @@ resume them; how far each is; and how long the rest would take.
 A run's pace changes at the budget switch: while it plans and asks for labels, a model-based
 run takes 2 to 9 times as long per env step as after it, when it acts with π (medians of the
 committed runs: 2 to 3 on door-close, 3 to 4 on window-close, 7 to 9 on door-open, which
-re-fits 2,000 labels every 1,000 env steps). So the time
-to go counts the steps up to the switch at the run's own recent pace, and the steps after it at
-the pace that finished runs of the same task and method kept after their switch (any teacher or
-seed). Without such runs, and for a run past its switch, it is all at the recent pace. It is a
-guide: the pace also follows how many runs share the cores. Reads run folders only, like
-`report`.
+re-fits 2,000 labels every 1,000 env steps). So the time to go counts the steps up to the
+switch at the run's own recent pace, and the steps after it at the pace that finished runs of
+the same task and method kept after their switch (any teacher or seed). Without such runs, and
+for a run past its switch, it is all at the recent pace. It is a guide: the pace also follows
+how many runs share the cores. Reads run folders only, like `report`.
 """
 
 from __future__ import annotations
