@@ -46,16 +46,15 @@ def lock_run_folder(folder: Path) -> IO[str]:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
             break
         except BlockingIOError:
-            if time.monotonic() < deadline:
-                time.sleep(0.02)
-                continue
-        handle.seek(0)
-        holder = handle.read().strip() or "unknown"
-        handle.close()
-        raise RunFolderInUseError(
-            f"{folder} is in use by another run (pid {holder}); let it finish or stop it, "
-            "then resume, or give this run another folder"
-        ) from None
+            if time.monotonic() >= deadline:
+                handle.seek(0)
+                holder = handle.read().strip() or "unknown"
+                handle.close()
+                raise RunFolderInUseError(
+                    f"{folder} is in use by another run (pid {holder}); let it finish or stop "
+                    "it, then resume, or give this run another folder"
+                ) from None
+            time.sleep(0.02)
     handle.seek(0)
     handle.truncate()
     handle.write(f"{os.getpid()}\n")

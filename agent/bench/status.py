@@ -47,8 +47,7 @@ class RunStatus:
     wall_s: float
     recent_s_per_step: float | None
     switch_step: int | None = None
-    """The env step the budget is spent at: the finished run's, or for one still asking, when
-    its settings say the last round falls."""
+    """For a run not finished: the env step its settings put the last round of its budget at."""
     after_switch_s_per_step: float | None = None
     """After its switch: this run's pace once finished; for one still asking, the median
     of the finished runs of the same task and method."""
@@ -110,7 +109,7 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
             state = "stopped"
         evals = [r for r in rows if r.get("eval_success")]
         recent = [r for r in rows if int(r["env_step"]) >= step - recent_env_steps]
-        after = [r for r in rows if r.get("phase") == "policy"]
+        finished = state == "finished"
         out.append(
             RunStatus(
                 *run_key(folder),
@@ -124,10 +123,10 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
                 else None,
                 wall_s=wall,
                 recent_s_per_step=_pace(recent),
-                switch_step=summary.get("budget_switch_env_step")
-                if state == "finished"
-                else planned_switch_step(config),
-                after_switch_s_per_step=_pace(after) if state == "finished" else None,
+                switch_step=None if finished else planned_switch_step(config),
+                after_switch_s_per_step=_pace([r for r in rows if r.get("phase") == "policy"])
+                if finished
+                else None,
             )
         )
     for run in out:

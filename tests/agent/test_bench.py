@@ -399,9 +399,7 @@ def _run_folder(
     run = {"env_steps": target, **config.pop("run", {})}
     (folder / "config.json").write_text(json.dumps({"run": run, **config}))
     if done:
-        switch = next((step for step, _, phase, _ in rows if phase == "policy"), None)
-        summary = {"env_steps": target, "budget_switch_env_step": switch}
-        (folder / "summary.json").write_text(json.dumps(summary))
+        (folder / "summary.json").write_text(json.dumps({"env_steps": target}))
 
 
 def test_status_tells_finished_running_and_stopped_runs_and_the_time_to_go(
