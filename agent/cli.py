@@ -101,6 +101,12 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         help="TD reward once the budget is spent: the live reward heads (follow, default) or "
         "a copy frozen at the switch",
     )
+    ablations.add_argument(
+        "--novelty-coef",
+        type=float,
+        help="β_n of a k-NN state-novelty reward in the TD target while planning, faded with "
+        "the budget left (UBP2/MBP; default 0: off)",
+    )
     parser.add_argument("--no-compile", action="store_true", help="do not torch.compile")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -231,6 +237,8 @@ def _train_config(args: argparse.Namespace):
         optim = replace(optim, reward_after_switch=args.reward_after_switch)
     if args.reward_logit_penalty is not None:
         optim = replace(optim, reward_logit_penalty=args.reward_logit_penalty)
+    if args.novelty_coef is not None:
+        optim = replace(optim, novelty_coef=args.novelty_coef)
     baseline = config.baseline
     if args.reward_epochs is not None:
         optim = replace(optim, reward_epochs=args.reward_epochs)

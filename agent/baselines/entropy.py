@@ -1,22 +1,9 @@
-"""PEBBLE's unsupervised pre-training reward: a k-nearest-neighbour state-entropy estimate."""
+"""The running scale of PEBBLE's unsupervised pre-training reward (the k-NN state-entropy
+estimate itself is `agent.core.uncertainty.knn_state_entropy`, shared with UBP2's novelty term)."""
 
 from __future__ import annotations
 
 import torch
-
-
-def knn_state_entropy(states: torch.Tensor, reference: torch.Tensor, k: int) -> torch.Tensor:
-    """r_int(s) = ‖s − s^(k)‖₂, the distance to the k-th nearest neighbour of s in `reference`.
-
-    `reference` (N, D) holds the states (B, D) themselves (PEBBLE uses the whole replay buffer),
-    so this is the (k + 1)-th smallest distance: the smallest is a state's own 0. Returns (B,).
-    A state in a sparsely visited region is far from its neighbours and earns more.
-    """
-    assert states.dim() == 2 and reference.dim() == 2 and states.shape[1] == reference.shape[1]
-    rank = min(k + 1, reference.shape[0])
-    distances = torch.cdist(states, reference)
-    # topk of the k + 1 smallest is about 5x faster on CPU than kthvalue over a large buffer.
-    return distances.topk(rank, dim=1, largest=False).values[:, -1]
 
 
 class RunningMeanStd:

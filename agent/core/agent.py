@@ -20,6 +20,7 @@ from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig, OptimConfig
 from agent.core.planner import OptimisticMPPI
 from agent.core.reward_learning import LabelledPairs, bradley_terry_loss
+from agent.core.uncertainty import knn_state_entropy
 from agent.core.world_model import WorldModel
 from agent.preferences import QueryPair
 
@@ -114,6 +115,7 @@ def joint_loss(
     target: torch.Tensor | None = None,
     counts: torch.Tensor | None = None,
     reward_model: WorldModel | None = None,
+    novelty_weight: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """The world model's joint loss on sequences obs (H+1, B, D), actions (H, B, A): latent
     consistency of every dynamics member, TD of every Q member on the ensemble-mean predicted
@@ -121,6 +123,8 @@ def joint_loss(
     `value_targets="per_member"`), and the BT loss on labelled pairs
     when given. `reward_model` (encoder and reward heads frozen at the budget switch), when
     given, gives the TD target's reward from the observations instead of the live model.
+    `novelty_weight` (a 0-dim tensor, so a compiled graph takes every value), when given, adds
+    that times each step's state novelty to the TD target's reward (`state_novelty`).
     Returns the total, its parts (3,), the rolled-out latents (H+1, B, L) and the pairs'
     member returns, both detached. A pure function of tensors, so it can be compiled."""
     horizon, batch = actions.shape[0], obs.shape[1]
@@ -147,6 +151,8 @@ def joint_loss(
             member_rewards = reward_model.reward(frozen_z, flat_a)
         member_rewards = member_rewards.float()
         reward = member_rewards.mean(0)
+        if novelty_weight is not None:
+            reward = reward + novelty_weight * state_novelty(obs[1:], o.novelty_k)
         flat_next = next_z.reshape(-1, next_z.shape[-1])
         next_q = model.Q(flat_next, model.pi(flat_next)[0], target=True).float()
         td_target = reward + o.discount * next_q[pick].min(0).values  # (H * B,)
@@ -167,6 +173,14 @@ def joint_loss(
         returns = returns.detach()
     parts = torch.stack([consistency, value_loss, reward_loss]).detach().float()
     return total, parts, zs.detach(), returns
+
+
+def state_novelty(next_obs: torch.Tensor, k: int) -> torch.Tensor:
+    """Next observations (H, B, D) -> each one's k-NN distance among them, over the batch mean
+    (H * B,): about 1 on average, more in rarely visited regions of the batch's states."""
+    flat = next_obs.reshape(-1, next_obs.shape[-1]).float()
+    distance = knn_state_entropy(flat, flat, k)
+    return distance / distance.mean().clamp_min(1e-8)
 
 
 def member_value_offsets(
@@ -219,6 +233,8 @@ class UBP2Agent:
         self.labels = LabelledPairs(config.model.reward_members, seed + 1)
         self.q_scale = RunningScale()
         self.last_betas = self.tuner.betas()
+        self.budget_left = 1.0
+        """The fraction of the preference budget not yet asked (`set_budget_left`)."""
         self.frozen_reward: WorldModel | None = None
         """With `reward_after_switch='frozen'`: the encoder and reward heads as they were at
         the budget switch (`freeze_reward`), for the TD target and `reward_accuracy`."""
@@ -252,6 +268,12 @@ class UBP2Agent:
         """The trainer's news of the preference budget: the fraction not yet asked."""
         self.tuner.set_budget_left(fraction)
         self.last_betas = self.tuner.betas()
+        self.budget_left = fraction
+
+    def _novelty_weight(self) -> torch.Tensor | None:
+        """β_n × the budget left, as a tensor; None (no novelty computed) when the term is off."""
+        coef = self.config.optim.novelty_coef
+        return torch.tensor(coef * self.budget_left) if coef > 0 else None
 
     def freeze_reward(self) -> None:
         """The trainer's news that the budget is spent (also after resuming past it): with
@@ -328,6 +350,7 @@ class UBP2Agent:
                 c.model.dynamics_members,
                 *pairs,
                 reward_model=self.frozen_reward,
+                novelty_weight=self._novelty_weight(),
             )
         self.optim.zero_grad(set_to_none=True)
         total.backward()

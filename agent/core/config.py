@@ -168,6 +168,16 @@ class OptimConfig:
     heads on the live encoder, kept on the labels by the BT term as the encoder moves. 'frozen':
     a copy of the encoder and reward heads taken at the switch (the reward that was measured
     against the teacher), so the value is learned against a reward that no longer drifts."""
+    novelty_coef: float = 0.0
+    """β_n: weight of a state-novelty reward added to the TD target's reward while the budget
+    lasts, faded with it (β_n × the fraction of the budget not yet asked; 0 from the switch on).
+    A step's novelty is the distance from its next observation to the k-th nearest of the
+    batch's other next observations (PEBBLE's k-NN state-entropy estimate), divided by the
+    batch mean so it is about 1 per step. It pulls the value, and so the planner's terminal
+    score and π, towards rarely visited states; 0 (the default) turns it off. An experiment
+    against the plateau the buffer sits on in door-close seed 1 (docs/benchmarks.md)."""
+    novelty_k: int = 5
+    """k of the novelty term's k-NN estimate (PEBBLE's value)."""
     compile: bool = True
     """torch.compile the joint and policy losses of the update, forward and backward (1.15-1.4x
     faster on CPU, benchmarks/plan_speed.py; about a minute of compiling at the first updates)."""
@@ -289,6 +299,10 @@ class AgentConfig:
             raise ConfigError("planner elites must not exceed samples + policy trajectories")
         if self.optim.reward_logit_penalty < 0:
             raise ConfigError("the reward logit penalty must be >= 0")
+        if self.optim.novelty_coef < 0:
+            raise ConfigError("the novelty coefficient must be >= 0")
+        if self.optim.novelty_k < 1:
+            raise ConfigError("the novelty term's k must be >= 1")
         if self.query.budget < 0:
             raise ConfigError("budget must be >= 0")
         if self.query.refit_labels < 0 or not self.query.refit_after_s >= 0:

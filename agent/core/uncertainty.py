@@ -1,4 +1,5 @@
-"""The three uncertainty terms of the UBP2 score J (docs/algorithm.md)."""
+"""The three uncertainty terms of the UBP2 score J (docs/algorithm.md), and the k-NN state
+novelty of PEBBLE's pre-training reward and UBP2's optional novelty term."""
 
 from __future__ import annotations
 
@@ -58,3 +59,17 @@ def dynamics_disagreement(next_latents: torch.Tensor) -> torch.Tensor:
 def value_disagreement(values: torch.Tensor) -> torch.Tensor:
     """u_v: std over value members; (K_q, N) -> (N,)."""
     return member_std(values)
+
+
+def knn_state_entropy(states: torch.Tensor, reference: torch.Tensor, k: int) -> torch.Tensor:
+    """r_int(s) = ‖s − s^(k)‖₂, the distance to the k-th nearest neighbour of s in `reference`.
+
+    `reference` (N, D) holds the states (B, D) themselves (PEBBLE uses the whole replay buffer),
+    so this is the (k + 1)-th smallest distance: the smallest is a state's own 0. Returns (B,).
+    A state in a sparsely visited region is far from its neighbours and earns more.
+    """
+    assert states.dim() == 2 and reference.dim() == 2 and states.shape[1] == reference.shape[1]
+    rank = min(k + 1, reference.shape[0])
+    distances = torch.cdist(states, reference)
+    # topk of the k + 1 smallest is about 5x faster on CPU than kthvalue over a large buffer.
+    return distances.topk(rank, dim=1, largest=False).values[:, -1]

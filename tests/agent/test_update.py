@@ -211,3 +211,42 @@ def test_the_reward_fit_makes_at_most_reward_epochs_passes_and_reports_each():
     fit = agent.train_reward(buffer, on_epoch=lambda epoch, accuracy: passes.append(epoch))
     assert passes == [1, 2, 3] and fit["reward_epochs"] == 3
     assert fit["reward_train_accuracy"] <= 0.5 + 1e-6
+
+
+def test_state_novelty_is_about_one_on_average_and_largest_for_the_lone_state():
+    clustered = torch.zeros(1, 9, 2) + 0.01 * torch.arange(9.0)[None, :, None]
+    states = torch.cat([clustered, torch.tensor([[[5.0, 5.0]]])], dim=1)  # (H=1, B=10, D=2)
+    novelty = agent_module.state_novelty(states, k=2)
+    assert novelty.shape == (10,)
+    assert novelty.mean().item() == pytest.approx(1.0)
+    assert novelty.argmax().item() == 9 and novelty[9] > 5 * novelty[:9].max()
+
+
+def test_the_novelty_term_enters_the_td_reward_with_its_weight_and_fades_with_the_budget():
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    o = agent.config.optim
+    obs, actions = (
+        torch.as_tensor(x) for x in buffer.sample_sequences(16, 3, np.random.default_rng(1))
+    )
+
+    def value_loss(weight):
+        torch.manual_seed(0)  # the same policy noise in the target each time
+        args = (agent.model, obs, actions, torch.tensor([0, 2]), o, 3)
+        return agent_module.joint_loss(*args, novelty_weight=weight)[1][1].item()
+
+    assert value_loss(torch.tensor(0.0)) == pytest.approx(value_loss(None))
+    # a weight so large that the novelty alone sets the TD error: w² · mean(ρ^t · novelty²)
+    w = 1e3
+    novelty = agent_module.state_novelty(obs[1:], o.novelty_k)
+    steps = (o.consistency_rho ** torch.arange(3.0)).repeat_interleave(16)
+    expected = w**2 * (steps * novelty.square()).mean().item()
+    assert value_loss(torch.tensor(w)) == pytest.approx(expected, rel=0.01)
+    # the agent passes β_n × the budget left, and nothing at all when the term is off
+    assert agent._novelty_weight() is None
+    agent.config = replace(agent.config, optim=replace(o, novelty_coef=0.5))
+    assert agent._novelty_weight().item() == pytest.approx(0.5)
+    agent.set_budget_left(0.4)
+    assert agent._novelty_weight().item() == pytest.approx(0.2)
+    agent.set_budget_left(0.0)
+    assert agent._novelty_weight().item() == 0.0
+    agent.update(buffer)  # the update runs with the term on
