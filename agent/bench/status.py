@@ -11,8 +11,11 @@ committed runs: 2 to 3 on door-close, 3 to 4 on window-close, 7 to 9 on door-ope
 re-fits 2,000 labels every 1,000 env steps). So the time to go counts the steps up to the
 switch at the run's own recent pace, and the steps after it at the pace that finished runs of
 the same task and method kept after their switch (any teacher or seed). Without such runs, and
-for a run past its switch, it is all at the recent pace. It is a guide: the pace also follows
-how many runs share the cores. Reads run folders only, like `report`.
+for a run past its switch, it is all at the recent pace. The recent pace is taken within the
+run's current phase, so the fast random-action seed steps do not count as planning; a run
+still in those seed steps counts its steps to the switch at the planning pace of the same
+finished runs. It is a guide: the pace also follows how many runs share the cores. Reads run
+folders only, like `report`.
 """
 
 from __future__ import annotations
@@ -46,25 +49,32 @@ class RunStatus:
     """(env step, success) of the latest evaluation."""
     wall_s: float
     recent_s_per_step: float | None
+    """Seconds per env step over the last `RECENT_ENV_STEPS` of the run's current phase."""
     switch_step: int | None = None
     """For a run not finished: the env step its settings put the last round of its budget at."""
     after_switch_s_per_step: float | None = None
     """After its switch: this run's pace once finished; for one still asking, the median
     of the finished runs of the same task and method."""
+    planning_s_per_step: float | None = None
+    """While planning: this run's pace once finished; for one still in its seed steps, the
+    median of the finished runs of the same task and method."""
 
     @property
     def to_go_s(self) -> float | None:
         if self.state == "finished" or self.target is None or self.recent_s_per_step is None:
             return None
         left = max(0, self.target - self.env_step)
+        asking_pace = self.recent_s_per_step
+        if self.phase == "seed" and self.planning_s_per_step is not None:
+            asking_pace = self.planning_s_per_step
         if (
             self.switch_step is None
             or self.after_switch_s_per_step is None
             or self.env_step >= self.switch_step  # past it (or still asking after it: unknown)
         ):
-            return left * self.recent_s_per_step
+            return left * asking_pace
         asking = min(left, max(0, self.switch_step - self.env_step))
-        return asking * self.recent_s_per_step + (left - asking) * self.after_switch_s_per_step
+        return asking * asking_pace + (left - asking) * self.after_switch_s_per_step
 
 
 def planned_switch_step(config: dict) -> int | None:
@@ -89,6 +99,18 @@ def _pace(rows: list[dict]) -> float | None:
     return wall / span if span > 0 else None
 
 
+def _recent(rows: list[dict], recent_env_steps: int) -> list[dict]:
+    """The rows of the last `recent_env_steps` env steps within the current phase, from the
+    phase's last row before it (where the phase started) when that falls inside them."""
+    step, phase = int(rows[-1]["env_step"]), rows[-1].get("phase")
+    start = len(rows) - 1
+    while start > 0 and int(rows[start - 1]["env_step"]) >= step - recent_env_steps:
+        start -= 1
+        if rows[start].get("phase") != phase:
+            break
+    return rows[start:]
+
+
 def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[RunStatus]:
     out = []
     for metrics in sorted(results.glob("*/*/seed*/metrics.csv")):
@@ -108,7 +130,6 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
         else:
             state = "stopped"
         evals = [r for r in rows if r.get("eval_success")]
-        recent = [r for r in rows if int(r["env_step"]) >= step - recent_env_steps]
         finished = state == "finished"
         out.append(
             RunStatus(
@@ -122,9 +143,12 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
                 if evals
                 else None,
                 wall_s=wall,
-                recent_s_per_step=_pace(recent),
+                recent_s_per_step=_pace(_recent(rows, recent_env_steps)),
                 switch_step=None if finished else planned_switch_step(config),
                 after_switch_s_per_step=_pace([r for r in rows if r.get("phase") == "policy"])
+                if finished
+                else None,
+                planning_s_per_step=_pace([r for r in rows if r.get("phase") == "plan"])
                 if finished
                 else None,
             )
@@ -132,16 +156,21 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
     for run in out:
         if run.state == "finished" or run.phase == "policy":
             continue
-        method = parse_label(run.label)[0]
-        paces = [
-            r.after_switch_s_per_step
+        peers = [
+            r
             for r in out
             if r.state == "finished"
-            and r.after_switch_s_per_step is not None
-            and (r.task, parse_label(r.label)[0]) == (run.task, method)
+            and (r.task, parse_label(r.label)[0]) == (run.task, parse_label(run.label)[0])
         ]
-        run.after_switch_s_per_step = statistics.median(paces) if paces else None
+        run.after_switch_s_per_step = _median([r.after_switch_s_per_step for r in peers])
+        if run.phase == "seed":
+            run.planning_s_per_step = _median([r.planning_s_per_step for r in peers])
     return out
+
+
+def _median(values: list[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return statistics.median(known) if known else None
 
 
 def render(runs: list[RunStatus], recent_env_steps: int = RECENT_ENV_STEPS) -> str:

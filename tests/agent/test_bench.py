@@ -564,3 +564,32 @@ def test_reevaluate_refuses_to_plan_with_a_model_free_method(tmp_path, capsys):
     code = main([*args, "--methods", "ubp2", "pebble@mistake", "--seeds", "0", "--act", "plan"])
     assert code == 2
     assert "--act plan needs methods that plan (pebble@mistake do not)" in capsys.readouterr().err
+
+
+def test_status_takes_the_recent_pace_within_the_phase_and_seed_steps_at_the_planning_pace(
+    tmp_path, capsys
+):
+    results = tmp_path / "results"
+    settings = dict(
+        run={"seed_env_steps": 4_000},
+        query={"budget": 500, "queries_per_round": 50, "first_round_env_step": 4_000,
+               "round_every_env_steps": 5_000},
+    )  # fmt: skip
+    # a finished run: planning at 0.50 h per 10k env steps, then 0.20 after its switch
+    done = [(5_000, 0.0, "plan", ""), (45_000, 7200.0, "plan", "0.0"),
+            (50_000, 9000.0, "policy", ""), (100_000, 12_600.0, "policy", "1.0")]  # fmt: skip
+    _run_folder(results / "door-close-v3" / "ubp2" / "seed0", done, 100_000, done=True)
+    # still in its random seed steps, at 0.06 h per 10k: 45,000 steps to the switch at the
+    # finished run's 0.50 and 51,000 after it at 0.20 give 2.25 + 1.02 = 3.3 h
+    seeding = [(2_000, 40.0, "seed", ""), (4_000, 80.0, "seed", "")]
+    _run_folder(results / "door-close-v3" / "ubp2" / "seed1", seeding, 100_000, **settings)
+    # just past the seed steps: the recent pace is the planning time since the last seed row
+    # (2,000 env steps in 360 s: 0.50 h per 10k), not averaged with the fast seed steps
+    started = [(2_000, 40.0, "seed", ""), (4_000, 80.0, "seed", ""), (6_000, 440.0, "plan", "")]
+    _run_folder(results / "door-close-v3" / "ubp2" / "seed2", started, 100_000, **settings)
+
+    assert main(["bench", "status", "--results", str(results)]) == 0
+    rows = {tuple(line.split()[:3]): line.split() for line in capsys.readouterr().out.splitlines()}
+    assert rows["door-close-v3", "ubp2", "1"][-4:] == ["0.06", "0.20", "3.3", "h"]
+    # 43,000 steps at 0.50 and 51,000 at 0.20: 2.15 + 1.02 = 3.2 h
+    assert rows["door-close-v3", "ubp2", "2"][-4:] == ["0.50", "0.20", "3.2", "h"]
