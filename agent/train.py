@@ -1,6 +1,8 @@
 """The training loop: act, store, update, ask, learn from answers, evaluate, checkpoint.
 
-Writes into `out_dir`: `config.json` (resolved settings), `metrics.csv` (one row per training
+Writes into `out_dir`: `config.json` (resolved settings; a run resumed with other settings, e.g.
+a larger `env_steps`, rewrites it and lists each change and the env step it took effect at in
+`resumed_with.json`), `metrics.csv` (one row per training
 episode; evaluation columns filled when an evaluation ran), `summary.json`, and `checkpoint/`
 (written at episode ends, atomically; `resume=True` continues from it). With
 `run.keep_checkpoints`, every scheduled checkpoint is also kept as `checkpoints/env<step>/`;
@@ -180,6 +182,8 @@ class Trainer:
             self._load_checkpoint()
             if not (self.out / "config.json").exists():  # a branch: its own settings
                 self._write_config()
+            elif self.state.env_step < r.env_steps:  # goes on: under the settings given now
+                self._record_changed_settings()
         else:
             self._write_config()
             with (self.out / "metrics.csv").open("w", newline="") as f:
@@ -187,6 +191,21 @@ class Trainer:
 
     def _write_config(self) -> None:
         (self.out / "config.json").write_text(json.dumps(self.config.to_dict(), indent=2))
+
+    def _record_changed_settings(self) -> None:
+        """Rewrite config.json when the run resumes with other settings than it holds, and add
+        what changed (`{"run.env_steps": [old, new], ...}`) and the env step to
+        resumed_with.json, so the folder says what the rest of the run ran under."""
+        stored = json.loads((self.out / "config.json").read_text())
+        changes = changed_settings(stored, json.loads(json.dumps(self.config.to_dict())))
+        if not changes:
+            return
+        path = self.out / "resumed_with.json"
+        history = json.loads(path.read_text()) if path.exists() else []
+        history.append({"env_step": self.state.env_step, "changes": changes})
+        path.write_text(json.dumps(history, indent=2))
+        self._write_config()
+        log.info("resumed at env step %d with other settings: %s", self.state.env_step, changes)
 
     def close(self) -> None:
         """Release the run folder (`run()` does at its end, however it ends)."""
@@ -566,6 +585,19 @@ def branch(checkpoint: Path, out: Path) -> int:
     note = {"checkpoint": str(checkpoint.resolve()), "env_step": env_step}
     (out / "branched_from.json").write_text(json.dumps(note, indent=2))
     return env_step
+
+
+def changed_settings(old: dict, new: dict, prefix: str = "") -> dict[str, list]:
+    """The settings that differ between two config dicts, as {"section.name": [old, new]}
+    (a setting one of them lacks is None there)."""
+    changes: dict[str, list] = {}
+    for key in sorted(old.keys() | new.keys()):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            changes.update(changed_settings(a, b, f"{prefix}{key}."))
+        elif a != b:
+            changes[f"{prefix}{key}"] = [a, b]
+    return changes
 
 
 def unbranch(out: Path) -> None:

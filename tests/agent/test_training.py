@@ -160,6 +160,10 @@ def test_resume_continues_without_repeating_or_losing_labels(tmp_path):
     assert steps == sorted(steps) and len(steps) == len(set(steps)) and steps[-1] == 800
     ids = resumed.agent.labels.query_ids
     assert len(ids) == len(set(ids)) == 30
+    # the folder says what the rest ran under: the new settings, and what changed where
+    assert json.loads((tmp_path / "config.json").read_text())["run"]["env_steps"] == 800
+    resumed_with = json.loads((tmp_path / "resumed_with.json").read_text())
+    assert resumed_with == [{"env_step": 400, "changes": {"run.env_steps": [400, 800]}}]
 
 
 def test_skipping_teacher_spends_budget_without_labels(tmp_path):
