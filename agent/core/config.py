@@ -343,6 +343,9 @@ BASELINE_PRESETS: dict[str, str] = {
 }
 """Model-free baselines (agent/baselines), driven by the same trainer."""
 
+NOVELTY_COEF = 0.1
+"""β_n of the `ubp2-novelty` preset: the value that turned door-close seed 1 around."""
+
 METHOD_PRESETS: dict[str, str] = {
     "ubp2": "UBP2: optimistic planning with auto-tuned bonuses and optimistic queries",
     "mbp": "MBP: the same agent with every β = 0 and disagreement queries",
@@ -357,6 +360,8 @@ METHOD_PRESETS: dict[str, str] = {
     "horizon-3": "UBP2 with planning horizon 3 (the default, named for ablation grids)",
     "horizon-5": "UBP2 with planning horizon 5",
     "half-budget": "UBP2 with half the preference budget (and half the queries per round)",
+    "ubp2-novelty": "UBP2 plus a k-NN state-novelty reward in the value target while planning "
+    "(β_n = 0.1, faded with the budget; an experiment, docs/benchmarks.md Session 22)",
     **BASELINE_PRESETS,
 }
 
@@ -370,7 +375,7 @@ def apply_method(
     flags); a method's schedule never changes those, even where they equal the default."""
     if method not in METHOD_PRESETS:
         raise unknown_choice("method", method, METHOD_PRESETS)
-    bonus, query, planner = config.bonus, config.query, config.planner
+    bonus, query, planner, optim = config.bonus, config.query, config.planner, config.optim
     if method == "mbp":
         bonus, query = _fixed_zero(bonus), replace(query, method="disagreement")
     elif method == "no-reward-bonus":
@@ -391,10 +396,14 @@ def apply_method(
             budget=query.budget // 2,
             queries_per_round=max(1, query.queries_per_round // 2),
         )
+    elif method == "ubp2-novelty":
+        optim = replace(optim, novelty_coef=NOVELTY_COEF)
     elif method in BASELINE_PRESETS:
         config = _baseline_schedule(config, given)
         query = replace(config.query, method="disagreement")
-    return replace(config, method=method, bonus=bonus, query=query, planner=planner).validate()
+    return replace(
+        config, method=method, bonus=bonus, query=query, planner=planner, optim=optim
+    ).validate()
 
 
 def _baseline_schedule(config: AgentConfig, given: frozenset[str]) -> AgentConfig:

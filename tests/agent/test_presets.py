@@ -35,6 +35,7 @@ def _diff(a: AgentConfig, b: AgentConfig) -> dict:
         ("horizon-3", {}),
         ("horizon-5", {"planner.horizon": 5}),
         ("half-budget", {"query.budget": 250, "query.queries_per_round": 25}),
+        ("ubp2-novelty", {"optim.novelty_coef": 0.1}),
     ],
 )
 def test_ablation_presets_change_only_their_setting(method, expected):
