@@ -344,7 +344,8 @@ BASELINE_PRESETS: dict[str, str] = {
 """Model-free baselines (agent/baselines), driven by the same trainer."""
 
 NOVELTY_COEF = 0.1
-"""β_n of the `ubp2-novelty` preset: the value that turned door-close seed 1 around."""
+"""β_n of the `ubp2-novelty` preset: the value tried on door-close seed 1 (docs/benchmarks.md,
+Session 22)."""
 
 METHOD_PRESETS: dict[str, str] = {
     "ubp2": "UBP2: optimistic planning with auto-tuned bonuses and optimistic queries",
