@@ -434,14 +434,17 @@ def test_status_tells_finished_running_and_stopped_runs_and_the_time_to_go(
     assert "no runs under" in capsys.readouterr().out
 
 
+SWITCH_AT_49K = dict(
+    run={"seed_env_steps": 4_000},
+    query={"budget": 500, "queries_per_round": 50, "first_round_env_step": 4_000,
+           "round_every_env_steps": 5_000},
+)  # fmt: skip
+"""Budget 500 in rounds of 50 every 5,000 env steps from 4,000: the last round is at 49,000."""
+
+
 def test_status_counts_the_steps_after_the_switch_at_the_pace_finished_runs_kept(tmp_path, capsys):
     results = tmp_path / "results"
-    # budget 500 in rounds of 50 every 5,000 env steps from 4,000: the last round is at 49,000
-    settings = dict(
-        run={"seed_env_steps": 4_000},
-        query={"budget": 500, "queries_per_round": 50, "first_round_env_step": 4_000,
-               "round_every_env_steps": 5_000},
-    )  # fmt: skip
+    settings = SWITCH_AT_49K
     # planning at 1.00 h per 10k env steps
     asking = [(10_000, 3600.0, "plan", "0.333"), (15_000, 5400.0, "plan", "")]
     _run_folder(results / "door-close-v3" / "ubp2" / "seed1", asking, 100_000, **settings)
@@ -570,11 +573,7 @@ def test_status_takes_the_recent_pace_within_the_phase_and_seed_steps_at_the_pla
     tmp_path, capsys
 ):
     results = tmp_path / "results"
-    settings = dict(
-        run={"seed_env_steps": 4_000},
-        query={"budget": 500, "queries_per_round": 50, "first_round_env_step": 4_000,
-               "round_every_env_steps": 5_000},
-    )  # fmt: skip
+    settings = SWITCH_AT_49K
     # a finished run: planning at 0.50 h per 10k env steps, then 0.20 after its switch
     done = [(5_000, 0.0, "plan", ""), (45_000, 7200.0, "plan", "0.0"),
             (50_000, 9000.0, "policy", ""), (100_000, 12_600.0, "policy", "1.0")]  # fmt: skip
