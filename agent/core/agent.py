@@ -233,8 +233,6 @@ class UBP2Agent:
         self.labels = LabelledPairs(config.model.reward_members, seed + 1)
         self.q_scale = RunningScale()
         self.last_betas = self.tuner.betas()
-        self.budget_left = 1.0
-        """The fraction of the preference budget not yet asked (`set_budget_left`)."""
         self.frozen_reward: WorldModel | None = None
         """With `reward_after_switch='frozen'`: the encoder and reward heads as they were at
         the budget switch (`freeze_reward`), for the TD target and `reward_accuracy`."""
@@ -268,12 +266,12 @@ class UBP2Agent:
         """The trainer's news of the preference budget: the fraction not yet asked."""
         self.tuner.set_budget_left(fraction)
         self.last_betas = self.tuner.betas()
-        self.budget_left = fraction
 
     def _novelty_weight(self) -> torch.Tensor | None:
-        """β_n × the budget left, as a tensor; None (no novelty computed) when the term is off."""
+        """β_n × the budget left (the tuner's, which the trainer sets), as a tensor; None (no
+        novelty computed) when the term is off."""
         coef = self.config.optim.novelty_coef
-        return torch.tensor(coef * self.budget_left) if coef > 0 else None
+        return torch.tensor(coef * self.tuner.budget_left) if coef > 0 else None
 
     def freeze_reward(self) -> None:
         """The trainer's news that the budget is spent (also after resuming past it): with
