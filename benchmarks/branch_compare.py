@@ -23,9 +23,13 @@ import argparse
 import csv
 import itertools
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.reward_by_episode import band_masks
 
 
 def training_wins(metrics: Path, start: int, stop: int, every: int) -> list[tuple[int, int]]:
@@ -55,12 +59,7 @@ def evaluations(metrics: Path, stop: int) -> dict[int, float]:
 def band_counts(buffer: Path, bands: list[float], action_repeat: int) -> list[int]:
     with np.load(buffer) as stored:
         per_env_step = stored["oracle_rewards"] / action_repeat
-    counts = []
-    for low, high in itertools.pairwise(bands):
-        last = high == bands[-1]
-        upper = (per_env_step <= high) if last else (per_env_step < high)
-        counts.append(int(((per_env_step >= low) & upper).sum()))
-    return counts
+    return [int(mask.sum()) for _, _, mask in band_masks(per_env_step, bands)]
 
 
 def main() -> None:

@@ -30,6 +30,18 @@ from agent.core.config import AgentConfig
 from agent.train import build_agent
 
 
+def band_masks(
+    per_env_step: np.ndarray, bands: list[float]
+) -> list[tuple[float, float, np.ndarray]]:
+    """(low, high, mask) of the steps in each band [low, high) of true reward per env step;
+    the last band is closed, [low, high]."""
+    out = []
+    for low, high in itertools.pairwise(bands):
+        upper = (per_env_step <= high) if high == bands[-1] else (per_env_step < high)
+        out.append((low, high, (per_env_step >= low) & upper))
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("run", type=Path, help="a run folder (any method)")
@@ -84,12 +96,10 @@ def main() -> None:
     starts = np.concatenate([first, second])
     segment_peak = np.array([per_env_step[s : s + agent.labels.length].max() for s in starts])
     print("true reward/env step  steps  learned/step  labelled segments reaching it")
-    for low, high in itertools.pairwise(args.bands):
-        last = high == args.bands[-1]
-        mask = (per_env_step >= low) & ((per_env_step <= high) if last else (per_env_step < high))
+    for low, high, mask in band_masks(per_env_step, args.bands):
         mean = f"{learned[:, mask].mean():12.3f}" if mask.any() else f"{'-':>12}"
         reaching = int((segment_peak >= low).sum())
-        band = f"[{low:5.2f}, {high:5.2f}{']' if last else ')'}"
+        band = f"[{low:5.2f}, {high:5.2f}{']' if high == args.bands[-1] else ')'}"
         print(f"{band:20s}  {mask.sum():5d}  {mean}  {reaching:8d}")
 
 
