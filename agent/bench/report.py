@@ -88,8 +88,17 @@ def _accuracy_at_switch(run: Run) -> float | None:
     return run.accuracy[min(after)] if after else None
 
 
+def _is_ubp2(label: str) -> bool:
+    """UBP2 or one of its presets (`ubp2-novelty`, the ablations), with any teacher."""
+    method = _method(label)
+    return method == "ubp2" or method.startswith("ubp2-")
+
+
 def _method_key(label: str) -> tuple[int, str]:
+    """UBP2 and its presets first, then the baselines in `ORDER`, then anything else."""
     base = _method(label)
+    if _is_ubp2(label):
+        return (0, label)
     return (ORDER.index(base) if base in ORDER else len(ORDER), label)
 
 
@@ -218,28 +227,14 @@ def build(
             cells.append(f"{np.mean(switch):,.0f}" if switch else "–")
             cells.append(f"{np.mean(wall):.2f}" if wall else "–")
             lines.append("| " + " | ".join(cells) + " |")
-    # Mean rank: each task ranks the methods by IQM at the last step all of them reached,
-    # methods taught by one teacher against each other (a noisy teacher is another condition).
-    rank_table: dict[str, dict[str, float]] = {}
-    for task in tasks:
-        for teacher in sorted({_teacher(k) for k in per_task[task]}):
-            curves = {
-                k: v for k, v in per_task[task].items() if v is not None and _teacher(k) == teacher
-            }
-            if len(curves) < 2:
-                continue
-            common = sorted(set.intersection(*(set(c.steps) for c in curves.values())))
-            if common:
-                last = common[-1]
-                rank_table[f"{task}@{teacher}"] = {
-                    k: float(c.iqm[c.steps.index(last)]) for k, c in curves.items()
-                }
+    rank_table, unranked = _rank_table(per_task)
     if rank_table:
         ranks = mean_ranks(rank_table)
         lines += [
             "",
             "Mean rank over tasks (1 = best; each task ranks by IQM success at the last "
-            "evaluation every method on it reached, among the methods with the same teacher):",
+            "evaluation every method on it reached, among the methods with the same teacher "
+            "that have finished runs on every task that teacher has):",
             "",
             "| method | teacher | mean rank | tasks |",
             "|---|---|---:|---:|",
@@ -249,6 +244,13 @@ def build(
             count = sum(label in v for v in rank_table.values())
             teacher = _teacher(label) or "oracle"
             lines.append(f"| {label} | {teacher} | {ranks[label]:.2f} | {count} |")
+        if unranked:
+            lines += [
+                "",
+                "Not ranked until they have finished runs on every task of their teacher: "
+                + ", ".join(f"{k} ({n} of {total} tasks)" for k, (n, total) in unranked.items())
+                + ".",
+            ]
     # Across tasks: methods with the same number of seeds on every task.
     overall: dict[str, Curve | None] = {}
     if len(tasks) > 1:
@@ -397,33 +399,73 @@ def _teacher(label: str) -> str:
     return "" if teacher == "oracle" else teacher
 
 
-def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:
-    """One generated line per task where a method's final IQM is above that of UBP2 with the
-    same teacher."""
-    out, compared = [], 0
+def _rank_table(
+    per_task: dict[str, dict[str, Curve | None]],
+) -> tuple[dict[str, dict[str, float]], dict[str, tuple[int, int]]]:
+    """Each task's IQM at the last step all of its ranked methods reached, methods taught by
+    one teacher against each other (a noisy teacher is another condition), as
+    `{"task@teacher": {label: iqm}}`; and the methods left out, `{label: (tasks it has, tasks
+    its teacher has)}`.
+
+    A method is ranked only once it has finished runs on every task its teacher has: a new
+    preset run on one task so far would otherwise be ranked on that task alone, and would
+    push the others' ranks there down without meeting them on the rest."""
+    by_teacher: dict[str, dict[str, dict[str, Curve]]] = {}
     for task, curves in per_task.items():
         for label, c in curves.items():
-            teacher = _teacher(label)
-            suffix = f"@{teacher}" if teacher else ""
-            ubp2 = f"ubp2{suffix}"
-            mine = curves.get(ubp2)
-            if label == ubp2 or c is None or mine is None:
+            if c is not None:
+                by_teacher.setdefault(_teacher(label), {}).setdefault(task, {})[label] = c
+    table: dict[str, dict[str, float]] = {}
+    unranked: dict[str, tuple[int, int]] = {}
+    for teacher, tasks in sorted(by_teacher.items()):
+        tasks = {task: curves for task, curves in tasks.items() if len(curves) >= 2}
+        labels = {label for curves in tasks.values() for label in curves}
+        complete = {label for label in labels if all(label in c for c in tasks.values())}
+        for label in sorted(labels - complete, key=_method_key):
+            unranked[label] = (sum(label in c for c in tasks.values()), len(tasks))
+        for task, curves in tasks.items():
+            curves = {k: c for k, c in curves.items() if k in complete}
+            if len(curves) < 2:
                 continue
-            common = sorted(set(mine.steps) & set(c.steps))
-            if not common:
+            common = sorted(set.intersection(*(set(c.steps) for c in curves.values())))
+            if common:
+                last = common[-1]
+                table[f"{task}@{teacher}"] = {
+                    k: float(c.iqm[c.steps.index(last)]) for k, c in curves.items()
+                }
+    return table, unranked
+
+
+def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:
+    """One generated line per task, UBP2 (or a preset of it) and baseline with the same
+    teacher, where the baseline's IQM at their last common evaluation is above UBP2's."""
+    out, compared = [], 0
+    for task, curves in per_task.items():
+        for mine_label, mine in curves.items():
+            if not _is_ubp2(mine_label) or mine is None:
                 continue
-            s = common[-1]
-            compared += 1
-            ours, theirs = mine.iqm[mine.steps.index(s)], c.iqm[c.steps.index(s)]
-            if theirs > ours:
-                out.append(
-                    f"- {task}: {label} is above UBP2{suffix} at {s:,} env steps "
-                    f"({theirs:.2f} against {ours:.2f})."
-                )
+            teacher = _teacher(mine_label)
+            name = "UBP2" + (f"@{teacher}" if teacher else "")
+            if _method(mine_label) != "ubp2":
+                name = mine_label
+            for label, c in curves.items():
+                if _is_ubp2(label) or c is None or _teacher(label) != teacher:
+                    continue
+                common = sorted(set(mine.steps) & set(c.steps))
+                if not common:
+                    continue
+                s = common[-1]
+                compared += 1
+                ours, theirs = mine.iqm[mine.steps.index(s)], c.iqm[c.steps.index(s)]
+                if theirs > ours:
+                    out.append(
+                        f"- {task}: {label} is above {name} at {s:,} env steps "
+                        f"({theirs:.2f} against {ours:.2f})."
+                    )
     if not compared:
         return []
     if not out:
-        return ["UBP2's IQM is at or above every other method at the last common evaluation."]
+        return ["UBP2's IQM is at or above every baseline's at their last common evaluation."]
     return ["Where UBP2 did not win (generated from the runs):", "", *out]
 
 
@@ -461,7 +503,9 @@ def _figure(
         panels = [("all tasks", overall), *panels]
     methods = sorted({_method(label) for _, curves in panels for label in curves}, key=_method_key)
     cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    colour = {method: cycle[i % len(cycle)] for i, method in enumerate(methods)}
+    # the methods of ORDER keep their colours from one report to the next; presets take the rest
+    named = [*ORDER, *(m for m in methods if m not in ORDER)]
+    colour = {method: cycle[i % len(cycle)] for i, method in enumerate(named)}
     fig, axes = plt.subplots(
         1, len(panels), figsize=(4.6 * len(panels), 3.6), squeeze=False, sharey=True
     )

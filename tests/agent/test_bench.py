@@ -231,6 +231,48 @@ def test_an_incomplete_task_keeps_the_comparison_on_the_finished_ones(tmp_path):
     assert rows["mbp"].split("|")[-2].strip().startswith("0.50")
 
 
+def test_a_ubp2_preset_is_compared_with_the_baselines_and_ranked_once_it_ran_everywhere(
+    tmp_path,
+):
+    results = tmp_path / "results"
+    for seed in range(3):
+        for task in ("door-close-v3", "window-close-v3"):
+            _fake_run(results, task, "ubp2", seed, [0.0] * 10)
+            _fake_run(results, task, "pebble", seed, [0.0] * 9 + [0.5])
+    for seed in range(3):  # the preset has run on door-close only, so far
+        _fake_run(results, "door-close-v3", "ubp2-novelty", seed, [0.0] * 9 + [seed / 4])
+    lines = build(results, None, reps=300).splitlines()
+    lost = [line for line in lines if " is above " in line]
+    # the preset is measured against the baseline, never reported as beating UBP2
+    assert lost == [
+        "- door-close-v3: pebble is above UBP2 at 100,000 env steps (0.50 against 0.00).",
+        "- door-close-v3: pebble is above ubp2-novelty at 100,000 env steps (0.50 against 0.25).",
+        "- window-close-v3: pebble is above UBP2 at 100,000 env steps (0.50 against 0.00).",
+    ]
+    ranks = lines[lines.index("| method | teacher | mean rank | tasks |") + 2 :]
+    # ranked on door-close alone, the preset (0.25) would push ubp2 to 3rd there
+    assert ranks[:3] == ["| pebble | oracle | 1.00 | 2 |", "| ubp2 | oracle | 2.00 | 2 |", ""]
+    assert ranks[3] == (
+        "Not ranked until they have finished runs on every task of their teacher: "
+        "ubp2-novelty (1 of 2 tasks)."
+    )
+    # UBP2's presets are listed right after UBP2, before the baselines
+    table = [line.split("|")[2].strip() for line in lines if line.startswith("| door-close-v3 |")]
+    assert table[:3] == ["ubp2", "ubp2-novelty", "pebble"]
+    for seed in range(3):
+        _fake_run(results, "window-close-v3", "ubp2-novelty", seed, [0.0] * 9 + [1.0])
+    lines = build(results, None, reps=300).splitlines()
+    ranks = lines[lines.index("| method | teacher | mean rank | tasks |") + 2 :]
+    # door-close: pebble 1, preset 2, ubp2 3; window-close: preset 1, pebble 2, ubp2 3
+    # (a tie is listed in the tables' order)
+    assert ranks[:3] == [
+        "| ubp2-novelty | oracle | 1.50 | 2 |",
+        "| pebble | oracle | 1.50 | 2 |",
+        "| ubp2 | oracle | 3.00 | 2 |",
+    ]
+    assert not any(line.startswith("Not ranked") for line in lines)
+
+
 def test_a_method_keeps_its_colour_in_every_panel():
     def curve(value):
         return Curve([10_000, 20_000], np.full(2, value), np.zeros(2), np.ones(2), 3)
