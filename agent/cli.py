@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from agent import stopping
 from agent.errors import ConfigError
 from backend.cli import ServiceCommandError
 
@@ -711,26 +712,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _stop_on_signals() -> None:
-    """Ctrl-C and SIGTERM both stop a command cleanly (as KeyboardInterrupt), even when the
-    process was started with SIGINT ignored (as a background job of a script is)."""
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        return
-
-    def stop(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, stop)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    _stop_on_signals()
+    stopping.install()  # Ctrl-C and SIGTERM: at once, or at a safe point in training
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",

@@ -35,6 +35,7 @@ from agent.errors import ConfigError
 from agent.feedback import FeedbackSource
 from agent.preferences import QueryPair
 from agent.runlock import LOCK_NAME, lock_run_folder
+from agent.stopping import Stopped, deferred_stop, stop_requested
 
 log = logging.getLogger(__name__)
 
@@ -228,6 +229,19 @@ class Trainer:
         if s.env_step >= r.env_steps and done.exists():  # resumed when already finished
             return json.loads(done.read_text())
         started = time.perf_counter() - s.wall_s
+        # A scripted teacher's run stops at an episode end when asked (Ctrl-C, SIGTERM): it
+        # may be hours from its last scheduled checkpoint. A run taught through the service
+        # stops at once, as the service it would wait on may be stopping too; it checkpoints
+        # after every round it asks anyway.
+        with contextlib.nullcontext() if self._remote else deferred_stop():
+            self._loop(started)
+        return self._finish(started)
+
+    def _loop(self, started: float) -> None:
+        """Episodes until the run's env steps, with evaluations, metrics rows, query rounds and
+        checkpoints on their schedules; after the episode in which a stop was asked for
+        (`agent.stopping`), a checkpoint there and `Stopped`."""
+        r, s = self.config.run, self.state
         while s.env_step < r.env_steps:
             row = self._episode()
             s.wall_s = time.perf_counter() - started
@@ -253,6 +267,13 @@ class Trainer:
                     self._save_checkpoint()
                     if scheduled and r.keep_checkpoints:
                         self._keep_checkpoint()
+            if stop_requested() and s.env_step < r.env_steps:
+                if not (asked or scheduled):
+                    self._save_checkpoint()
+                log.warning("stopped at env step %d; --resume goes on from here", s.env_step)
+                raise Stopped
+
+    def _finish(self, started: float) -> dict:
         if hasattr(self.feedback, "finish"):
             self._learn_from(self.feedback.finish(), final=True)
             with self._timed("checkpoint"):

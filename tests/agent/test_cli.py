@@ -103,6 +103,39 @@ def test_train_runs_on_a_metaworld_task_and_writes_its_files(tmp_path):
     assert config["run"]["task"] == "door-close-v3" and config["run"]["action_repeat"] == 2
 
 
+def test_sigterm_stops_train_at_the_episode_end_with_a_checkpoint_there(tmp_path):
+    import json
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "agent.cli", "train", "--task", "toy-reach", "--size", "tiny",
+         "--env-steps", "100000", "--threads", "1", "--no-compile", "--no-progress",
+         "--out", str(out)],
+        cwd=tmp_path, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    metrics = out / "metrics.csv"
+
+    def last_row() -> int:
+        lines = metrics.read_text().splitlines() if metrics.exists() else []
+        return int(lines[-1].split(",")[0]) if len(lines) > 1 else 0
+
+    # toy-reach: 100 env steps an episode, a scheduled checkpoint every 1,000; signal a few
+    # episodes before the next one, so that the checkpoint found can only be the stop's
+    while time.monotonic() < deadline and proc.poll() is None:
+        if 100 <= last_row() % 1000 <= 500:
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "stopping after this episode" in err and "Traceback" not in err
+    state = json.loads((out / "checkpoint" / "trainer.json").read_text())["state"]
+    assert state["env_step"] == last_row() and last_row() % 1000 != 0
+
+
 def test_train_rejects_an_unknown_method_in_one_line(tmp_path):
     done = _ubp2("train", "--task", "toy-reach", "--method", "magic", cwd=tmp_path)
     assert done.returncode == 2

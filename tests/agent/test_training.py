@@ -9,13 +9,16 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+import torch
 
+from agent import stopping
 from agent.core.budget import BudgetExceededError, PreferenceBudget
 from agent.core.config import task_defaults
 from agent.errors import ConfigError
 from agent.feedback import TeacherFeedback
 from agent.preferences import Answer, Choice
 from agent.runlock import LOCK_NAME, RunFolderInUseError, in_use, lock_run_folder
+from agent.stopping import Stopped
 from agent.teachers import make_teacher
 from agent.train import METRIC_FIELDS, Trainer, branch
 
@@ -164,6 +167,50 @@ def test_resume_continues_without_repeating_or_losing_labels(tmp_path):
     assert json.loads((tmp_path / "config.json").read_text())["run"]["env_steps"] == 800
     resumed_with = json.loads((tmp_path / "resumed_with.json").read_text())
     assert resumed_with == [{"env_step": 400, "changes": {"run.env_steps": [400, 800]}}]
+
+
+def test_a_stop_asked_for_mid_run_saves_at_that_episode_and_the_resumed_run_matches(tmp_path):
+    """Ctrl-C or SIGTERM in training (`agent.stopping`): the run stops after the episode it is
+    in, with a checkpoint there, between scheduled checkpoints (400 and 800), and resuming
+    ends exactly where a run that never stopped does."""
+
+    def trainer(out: str, resume: bool = False, progress=None) -> Trainer:
+        feedback = TeacherFeedback(make_teacher("oracle", 0))
+        return Trainer(_short_config(), tmp_path / out, feedback, resume=resume, progress=progress)
+
+    straight = trainer("straight")
+    straight.run()
+
+    def ask_to_stop(row):
+        if int(row["env_step"]) > 500:
+            stopping.request()
+
+    stopped = trainer("stopped", progress=ask_to_stop)
+    with pytest.raises(Stopped):
+        stopped.run()
+    steps = [int(r["env_step"]) for r in _rows(tmp_path / "stopped")]
+    assert 500 < steps[-1] < 800 and steps[-2] <= 500  # the episode it was asked in ends
+    trainer_json = json.loads((tmp_path / "stopped/checkpoint/trainer.json").read_text())
+    assert trainer_json["state"]["env_step"] == steps[-1]
+    assert not stopping.stop_requested()  # the request ends with the loop
+    resumed = trainer("stopped", resume=True)
+    assert resumed.state.env_step == steps[-1]
+    resumed.run()
+    a, b = straight.agent.state_dict(), resumed.agent.state_dict()
+    assert a.keys() == b.keys()
+    for key, value in a.items():
+        if isinstance(value, dict):
+            for name, tensor in value.items():
+                if isinstance(tensor, torch.Tensor):
+                    assert torch.equal(b[key][name], tensor), (key, name)
+    assert b["labels"]["query_ids"] == a["labels"]["query_ids"]
+    untimed = [f for f in METRIC_FIELDS if not f.endswith(("_s", "_ms"))]
+    assert "value_loss" in untimed and "episode_return" in untimed
+
+    def rows(out):
+        return [[r[f] for f in untimed] for r in _rows(tmp_path / out)]
+
+    assert rows("stopped") == rows("straight")
 
 
 def test_skipping_teacher_spends_budget_without_labels(tmp_path):
