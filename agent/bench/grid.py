@@ -47,6 +47,16 @@ def run_label(method: str, teacher: str = "oracle") -> str:
     return method if teacher == "oracle" else f"{method}@{teacher}"
 
 
+BASELINES = ("mbp", "pebble", "rune", "mrn")
+"""The methods UBP2 is compared with (the paper's baselines). Every other method of a grid is
+UBP2 or one of its presets (`ubp2-novelty`, the ablations such as `horizon-5`)."""
+
+
+def is_ubp2(label: str) -> bool:
+    """`ubp2`, `ubp2-novelty@mistake`, `horizon-5`: UBP2 or a preset of it, with any teacher."""
+    return parse_label(label)[0] not in BASELINES
+
+
 def parse_label(label: str) -> tuple[str, str]:
     """`pebble@mistake` -> ("pebble", "mistake"); `pebble` -> ("pebble", "oracle")."""
     method, _, teacher = label.partition("@")

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.bench.grid import parse_label, read_json, run_key
+from agent.bench.grid import BASELINES, is_ubp2, parse_label, read_json, run_key
 from agent.bench.stats import iqm, mean_ranks, stratified_bootstrap_ci
 
-ORDER = ("ubp2", "mbp", "pebble", "rune", "mrn")
+ORDER = ("ubp2", *BASELINES)
 FIXED_STEPS = (20_000, 50_000, 100_000)
 TIME_COLUMNS = {
     "select_s": "query selection",
@@ -88,18 +88,12 @@ def _accuracy_at_switch(run: Run) -> float | None:
     return run.accuracy[min(after)] if after else None
 
 
-def _is_ubp2(label: str) -> bool:
-    """UBP2 or one of its presets (`ubp2-novelty`, the ablations), with any teacher."""
-    method = _method(label)
-    return method == "ubp2" or method.startswith("ubp2-")
-
-
 def _method_key(label: str) -> tuple[int, str]:
-    """UBP2 and its presets first, then the baselines in `ORDER`, then anything else."""
-    base = _method(label)
-    if _is_ubp2(label):
+    """UBP2 first, then its presets, then the baselines in their order."""
+    method = _method(label)
+    if method == "ubp2":
         return (0, label)
-    return (ORDER.index(base) if base in ORDER else len(ORDER), label)
+    return (1, label) if is_ubp2(label) else (2 + BASELINES.index(method), label)
 
 
 def load(results: Path) -> Results:
@@ -442,14 +436,14 @@ def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:
     out, compared = [], 0
     for task, curves in per_task.items():
         for mine_label, mine in curves.items():
-            if not _is_ubp2(mine_label) or mine is None:
+            if not is_ubp2(mine_label) or mine is None:
                 continue
             teacher = _teacher(mine_label)
             name = "UBP2" + (f"@{teacher}" if teacher else "")
             if _method(mine_label) != "ubp2":
                 name = mine_label
             for label, c in curves.items():
-                if _is_ubp2(label) or c is None or _teacher(label) != teacher:
+                if is_ubp2(label) or c is None or _teacher(label) != teacher:
                     continue
                 common = sorted(set(mine.steps) & set(c.steps))
                 if not common:

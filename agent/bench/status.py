@@ -10,8 +10,9 @@ run takes 2 to 9 times as long per env step as after it, when it acts with π (m
 committed runs: 2 to 3 on door-close, 3 to 4 on window-close, 7 to 9 on door-open, which
 re-fits 2,000 labels every 1,000 env steps). So the time to go counts the steps up to the
 switch at the run's own recent pace, and the steps after it at the pace that finished runs of
-the same task and method kept after their switch (any teacher or seed). Without such runs, and
-for a run past its switch, it is all at the recent pace. The recent pace is taken within the
+the same task and method kept after their switch (any teacher or seed; for a preset of UBP2
+that none has finished yet, UBP2's). Without such runs, and for a run past its switch, it is
+all at the recent pace. The recent pace is taken within the
 run's current phase, so the fast random-action seed steps do not count as planning; a run
 still in those seed steps counts its steps to the switch at the planning pace of the same
 finished runs. It is a guide: the pace also follows how many runs share the cores. Reads run
@@ -26,7 +27,7 @@ import statistics
 from dataclasses import dataclass
 from pathlib import Path
 
-from agent.bench.grid import parse_label, read_json, run_key
+from agent.bench.grid import is_ubp2, parse_label, read_json, run_key
 from agent.runlock import in_use
 
 RECENT_ENV_STEPS = 5_000
@@ -156,16 +157,23 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
     for run in out:
         if run.state == "finished" or run.phase == "policy":
             continue
-        peers = [
-            r
-            for r in out
-            if r.state == "finished"
-            and (r.task, parse_label(r.label)[0]) == (run.task, parse_label(run.label)[0])
-        ]
+        method = parse_label(run.label)[0]
+        peers = _finished(out, run.task, method)
+        if not peers and is_ubp2(run.label):  # a preset nobody has finished yet: UBP2's pace
+            peers = _finished(out, run.task, "ubp2")
         run.after_switch_s_per_step = _median([r.after_switch_s_per_step for r in peers])
         if run.phase == "seed":
             run.planning_s_per_step = _median([r.planning_s_per_step for r in peers])
     return out
+
+
+def _finished(runs: list[RunStatus], task: str, method: str) -> list[RunStatus]:
+    """The finished runs of `method` on `task`, with any teacher or seed."""
+    return [
+        r
+        for r in runs
+        if r.state == "finished" and (r.task, parse_label(r.label)[0]) == (task, method)
+    ]
 
 
 def _median(values: list[float | None]) -> float | None:

@@ -239,13 +239,15 @@ def test_a_ubp2_preset_is_compared_with_the_baselines_and_ranked_once_it_ran_eve
         for task in ("door-close-v3", "window-close-v3"):
             _fake_run(results, task, "ubp2", seed, [0.0] * 10)
             _fake_run(results, task, "pebble", seed, [0.0] * 9 + [0.5])
-    for seed in range(3):  # the preset has run on door-close only, so far
+    for seed in range(3):  # the presets have run on door-close only, so far
         _fake_run(results, "door-close-v3", "ubp2-novelty", seed, [0.0] * 9 + [seed / 4])
+        _fake_run(results, "door-close-v3", "horizon-5", seed, [0.0] * 10)  # an ablation
     lines = build(results, None, reps=300).splitlines()
     lost = [line for line in lines if " is above " in line]
-    # the preset is measured against the baseline, never reported as beating UBP2
+    # the presets are measured against the baseline, never reported as beating UBP2
     assert lost == [
         "- door-close-v3: pebble is above UBP2 at 100,000 env steps (0.50 against 0.00).",
+        "- door-close-v3: pebble is above horizon-5 at 100,000 env steps (0.50 against 0.00).",
         "- door-close-v3: pebble is above ubp2-novelty at 100,000 env steps (0.50 against 0.25).",
         "- window-close-v3: pebble is above UBP2 at 100,000 env steps (0.50 against 0.00).",
     ]
@@ -254,11 +256,11 @@ def test_a_ubp2_preset_is_compared_with_the_baselines_and_ranked_once_it_ran_eve
     assert ranks[:3] == ["| pebble | oracle | 1.00 | 2 |", "| ubp2 | oracle | 2.00 | 2 |", ""]
     assert ranks[3] == (
         "Not ranked until they have finished runs on every task of their teacher: "
-        "ubp2-novelty (1 of 2 tasks)."
+        "horizon-5 (1 of 2 tasks), ubp2-novelty (1 of 2 tasks)."
     )
-    # UBP2's presets are listed right after UBP2, before the baselines
+    # UBP2 first, then its presets, then the baselines
     table = [line.split("|")[2].strip() for line in lines if line.startswith("| door-close-v3 |")]
-    assert table[:3] == ["ubp2", "ubp2-novelty", "pebble"]
+    assert table[:4] == ["ubp2", "horizon-5", "ubp2-novelty", "pebble"]
     for seed in range(3):
         _fake_run(results, "window-close-v3", "ubp2-novelty", seed, [0.0] * 9 + [1.0])
     lines = build(results, None, reps=300).splitlines()
@@ -270,7 +272,10 @@ def test_a_ubp2_preset_is_compared_with_the_baselines_and_ranked_once_it_ran_eve
         "| pebble | oracle | 1.50 | 2 |",
         "| ubp2 | oracle | 3.00 | 2 |",
     ]
-    assert not any(line.startswith("Not ranked") for line in lines)
+    assert ranks[4] == (
+        "Not ranked until they have finished runs on every task of their teacher: "
+        "horizon-5 (1 of 2 tasks)."
+    )
 
 
 def test_a_method_keeps_its_colour_in_every_panel():
@@ -501,11 +506,19 @@ def test_status_counts_the_steps_after_the_switch_at_the_pace_finished_runs_kept
     # past its switch a run goes at its own recent pace
     acting = [(55_000, 7200.0, "policy", "1.0"), (60_000, 7380.0, "policy", "")]
     _run_folder(results / "door-close-v3" / "ubp2" / "seed2", acting, 100_000, **settings)
+    # a preset of UBP2 that none has finished takes UBP2's pace after the switch; a baseline
+    # with none finished has no pace after it (MBP's finished run is MBP's own)
+    for label in ("ubp2-novelty", "horizon-5", "pebble"):
+        _run_folder(results / "door-close-v3" / label / "seed1", asking, 100_000, **settings)
 
     assert main(["bench", "status", "--results", str(results)]) == 0
     rows = {tuple(line.split()[:3]): line.split() for line in capsys.readouterr().out.splitlines()}
     # 34,000 steps to the switch at 1.00 h per 10k, then 51,000 at 0.20: 3.40 + 1.02 = 4.4 h
     assert rows["door-close-v3", "ubp2", "1"][-5:] == ["1.50", "1.00", "0.20", "4.4", "h"]
+    assert rows["door-close-v3", "ubp2-novelty", "1"][-5:] == ["1.50", "1.00", "0.20", "4.4", "h"]
+    assert rows["door-close-v3", "horizon-5", "1"][-5:] == ["1.50", "1.00", "0.20", "4.4", "h"]
+    # 85,000 steps at 1.00 h per 10k
+    assert rows["door-close-v3", "pebble", "1"][-5:] == ["1.50", "1.00", "-", "8.5", "h"]
     assert rows["door-close-v3", "ubp2@mistake", "0"][-3:] == ["-", "0.30", "-"]  # finished
     # 40,000 steps at 0.10 h per 10k; no pace after the switch is shown for it
     assert rows["door-close-v3", "ubp2", "2"][-4:] == ["0.10", "-", "0.4", "h"]
