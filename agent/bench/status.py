@@ -12,10 +12,9 @@ re-fits 2,000 labels every 1,000 env steps). So the time to go counts the steps 
 switch at the run's own recent pace, and the steps after it at the pace that finished runs of
 the same task and method kept after their switch (any teacher or seed; for a preset of UBP2
 that none has finished yet, UBP2's). Without such runs, and for a run past its switch, it is
-all at the recent pace. The recent pace is taken within the
-run's current phase, so the fast random-action seed steps do not count as planning; a run
-still in those seed steps counts its steps to the switch at the planning pace of the same
-finished runs. It is a guide: the pace also follows how many runs share the cores. Reads run
+all at the recent pace. The recent pace is taken within the run's current phase, so the fast
+random-action seed steps do not count as planning; a run still in those seed steps counts
+its steps to the switch at the planning pace of the same finished runs. It is a guide: the pace also follows how many runs share the cores. Reads run
 folders only, like `report`.
 """
 
