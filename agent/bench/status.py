@@ -14,8 +14,8 @@ the same task and method kept after their switch (any teacher or seed; for a pre
 that none has finished yet, UBP2's). Without such runs, and for a run past its switch, it is
 all at the recent pace. The recent pace is taken within the run's current phase, so the fast
 random-action seed steps do not count as planning; a run still in those seed steps counts
-its steps to the switch at the planning pace of the same finished runs. It is a guide: the pace also follows how many runs share the cores. Reads run
-folders only, like `report`.
+its steps to the switch at the planning pace of the same finished runs. It is a guide: the
+pace also follows how many runs share the cores. Reads run folders only, like `report`.
 """
 
 from __future__ import annotations
