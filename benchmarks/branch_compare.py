@@ -23,13 +23,9 @@ import argparse
 import csv
 import itertools
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.reward_by_episode import band_masks
 
 
 def training_wins(metrics: Path, start: int, stop: int, every: int) -> list[tuple[int, int]]:
@@ -54,6 +50,18 @@ def evaluations(metrics: Path, stop: int) -> dict[int, float]:
             for row in csv.DictReader(f)
             if row["eval_success"] != "" and int(row["env_step"]) <= stop
         }
+
+
+def band_masks(
+    per_env_step: np.ndarray, bands: list[float]
+) -> list[tuple[float, float, np.ndarray]]:
+    """(low, high, mask) of the steps in each band [low, high) of true reward per env step;
+    the last band is closed, [low, high]."""
+    out = []
+    for low, high in itertools.pairwise(bands):
+        upper = (per_env_step <= high) if high == bands[-1] else (per_env_step < high)
+        out.append((low, high, (per_env_step >= low) & upper))
+    return out
 
 
 def band_counts(buffer: Path, bands: list[float], action_repeat: int) -> list[int]:

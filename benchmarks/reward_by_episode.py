@@ -18,8 +18,8 @@ handle). Works for UBP2/MBP runs and for the PEBBLE/RUNE/MRN baselines.
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,17 +29,8 @@ from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig
 from agent.train import build_agent
 
-
-def band_masks(
-    per_env_step: np.ndarray, bands: list[float]
-) -> list[tuple[float, float, np.ndarray]]:
-    """(low, high, mask) of the steps in each band [low, high) of true reward per env step;
-    the last band is closed, [low, high]."""
-    out = []
-    for low, high in itertools.pairwise(bands):
-        upper = (per_env_step <= high) if high == bands[-1] else (per_env_step < high)
-        out.append((low, high, (per_env_step >= low) & upper))
-    return out
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.branch_compare import band_masks
 
 
 def main() -> None:
