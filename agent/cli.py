@@ -402,7 +402,7 @@ def _add_bench_commands(sub) -> None:
 def _cmd_bench_learning(args: argparse.Namespace) -> int:
     import os
 
-    from agent.bench.grid import Grid, run_local, run_ray
+    from agent.bench.grid import STOPPED, Grid, run_local, run_ray
     from agent.core.config import METHOD_PRESETS
     from agent.envs.tasks import canonical_task
     from agent.errors import unknown_choice
@@ -448,9 +448,12 @@ def _cmd_bench_learning(args: argparse.Namespace) -> int:
     else:
         parallel = args.parallel or max(1, (os.cpu_count() or 1) // args.threads)
         status = run_local(pending, args.results, parallel, args.threads, show)
-    failed = [job for job, code in status.items() if code != 0]
+    failed = [job for job, code in status.items() if code not in (0, STOPPED)]
     for job in failed:
         print(f"failed: {job.task} {job.label} seed {job.seed} (see its train.log)")
+    if STOPPED in status.values():
+        print("stopped on request: the same command resumes the runs not finished")
+        return 1 if failed else STOPPED
     return 1 if failed else 0
 
 
@@ -727,7 +730,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"ubp2: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        return 130
+        return 130  # agent.bench.grid.STOPPED: a grid tells a stopped run from a failed one
 
 
 if __name__ == "__main__":

@@ -39,6 +39,9 @@ TASK_SETTINGS: dict[str, dict[str, int]] = {
 }
 DEFAULT_SETTINGS = {"budget": 500, "queries_per_round": 50, "round_every_env_steps": 5000}
 OUTPUTS = ("metrics.csv", "config.json", "summary.json")
+STOPPED = 130
+"""The exit status of a trainer stopped on request (Ctrl-C, SIGTERM), with a checkpoint to
+resume from (`agent.cli.main`)."""
 
 
 def run_label(method: str, teacher: str = "oracle") -> str:
@@ -167,8 +170,8 @@ class Grid:
 
 
 Reporter = Callable[[str, Job], None]
-"""Told of each run's progress: ("start" | "submitted" | "done" | "failed (CODE)" |
-"... skipped", job)."""
+"""Told of each run's progress: ("start" | "submitted" | "done" | "stopped" | "failed (CODE)"
+| "... skipped", job)."""
 
 
 def _quiet(event: str, job: Job) -> None:
@@ -192,6 +195,11 @@ def run_local(
     may have finished it, or be writing it, since `jobs` was made: such a run is skipped
     (reported, and not in the returned statuses). So is one whose trainer found its folder
     taken by another process at its start.
+
+    A run stopped on request (its trainer was sent Ctrl-C or SIGTERM alone, and exited
+    `STOPPED` with a checkpoint) ends the grid's work: no further run starts, and the ones
+    running go on to their ends. The stopped run and those not started are what a later grid
+    resumes.
     """
     pending = list(jobs)
     running: list[tuple[subprocess.Popen, Job, object]] = []
@@ -224,6 +232,10 @@ def run_local(
                     report("running in another process, skipped", job)  # it started first
                     continue
                 status[job] = proc.returncode
+                if proc.returncode == STOPPED:
+                    report("stopped", job)
+                    pending.clear()  # the stop was meant for the grid's work, not one run
+                    continue
                 report("done" if proc.returncode == 0 else f"failed ({proc.returncode})", job)
     finally:  # an interrupted grid stops its runs; each resumes from its checkpoint later
         for proc, _, logfile in running:

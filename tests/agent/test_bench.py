@@ -431,6 +431,38 @@ def test_grid_looks_again_before_each_run_so_two_grids_share_one_list(
     assert "in use by another run" in (rune.folder(results) / "train.log").read_text()
 
 
+def test_a_run_stopped_on_request_ends_the_grid_and_is_not_called_a_failure(
+    tmp_path, monkeypatch, capsys
+):
+    """Ctrl-C or SIGTERM sent to one trainer alone (it exits STOPPED, with a checkpoint; the
+    trainer's side is test_cli's SIGTERM test): the grid starts no further run."""
+    results = tmp_path / "results"
+    grid = _toy_grid(methods=("ubp2", "mbp"))
+    real = grid_module.train_command
+
+    def first_one_stopped(job, out, threads):
+        if job.method == "ubp2":
+            return [sys.executable, "-c", f"raise SystemExit({grid_module.STOPPED})"]
+        return real(job, out, threads)
+
+    monkeypatch.setattr(grid_module, "train_command", first_one_stopped)
+    events: list[tuple[str, str]] = []
+    status = run_local(
+        grid.pending(results), results, 1, 1, report=lambda e, j: events.append((e, j.method))
+    )
+    assert status == {grid.jobs[0]: grid_module.STOPPED}
+    assert events == [("start", "ubp2"), ("stopped", "ubp2")]
+    assert not grid.jobs[1].folder(results).exists()  # mbp never started
+    argv = ["bench", "learning", "--tasks", "toy-reach", "--methods", "ubp2", "mbp", "--seeds",
+            "0", "--env-steps", "300", "--results", str(results), "--parallel", "1"]  # fmt: skip
+    capsys.readouterr()
+    assert main(argv) == grid_module.STOPPED
+    out = capsys.readouterr().out
+    assert "stopped: toy-reach ubp2 seed 0" in out and "failed" not in out
+    assert "the same command resumes the runs not finished" in out
+    assert "start: toy-reach mbp" not in out
+
+
 def _run_folder(
     folder: Path, rows: list[tuple[int, float, str, str]], target: int, done=False, **config
 ):
