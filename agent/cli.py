@@ -109,6 +109,12 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         "the budget left (UBP2/MBP; default 0: off)",
     )
     parser.add_argument("--no-compile", action="store_true", help="do not torch.compile")
+    parser.add_argument(
+        "--bf16",
+        action=argparse.BooleanOptionalAction,
+        help="bfloat16 forward passes for UBP2/MBP (default: on where the CPU multiplies bf16 "
+        "natively, AMX or AVX512-BF16; elsewhere bf16 is far slower than fp32)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -208,6 +214,7 @@ def _train_config(args: argparse.Namespace):
         config,
         run=replace(config.run, **run),
         query=replace(config.query, **query),
+        model=config.model if args.bf16 is None else replace(config.model, bf16=args.bf16),
         planner=replace(config.planner, compile=config.planner.compile and not args.no_compile),
         optim=replace(config.optim, compile=config.optim.compile and not args.no_compile),
     )

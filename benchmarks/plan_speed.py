@@ -1,10 +1,12 @@
 """Planning and update time per agent step, against the matmul floor measured in the same run.
 
-    .venv/bin/python benchmarks/plan_speed.py [--sizes cpu tdmpc2] [--threads 1 2] [--write-docs]
+    .venv/bin/python benchmarks/plan_speed.py [--sizes cpu tdmpc2] [--threads 1 2]
+        [--precisions bf16 fp32] [--write-docs]
 
 For each size and thread count: median ms of one planning step (`UBP2Agent.plan`) and one joint
 update (`UBP2Agent.update`, compiled as the default runs it, and eager as the baseline measured in
-the same run) on Meta-World-shaped data (39-d observations, 4-d actions). The
+the same run) on Meta-World-shaped data (39-d observations, 4-d actions), in the precision
+the size has on this CPU (`native_bf16`) or in each of `--precisions`. The
 floor is the plan's matrix-multiply FLOPs (counted by torch's FlopCounterMode) divided by the
 throughput of one large matmul in the same precision, measured here; the ratio says how far
 above pure arithmetic the planner runs.
@@ -22,6 +24,7 @@ import platform
 import statistics
 import time
 from dataclasses import replace
+from itertools import product
 
 import numpy as np
 import torch
@@ -124,6 +127,9 @@ def main() -> None:
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument(
+        "--precisions", nargs="+", choices=("bf16", "fp32"), help="default: the size's, here"
+    )
     parser.add_argument("--write-docs", action="store_true")
     args = parser.parse_args()
     lines = [
@@ -138,8 +144,10 @@ def main() -> None:
     ]
     for threads in args.threads:
         torch.set_num_threads(threads)
-        for size in args.sizes:
+        for size, precision in product(args.sizes, args.precisions or [None]):
             config = apply_size(AgentConfig(), size)
+            if precision is not None:
+                config = replace(config, model=replace(config.model, bf16=precision == "bf16"))
             precision = "bf16" if config.model.bf16 else "fp32"
             dtype = torch.bfloat16 if config.model.bf16 else torch.float32
             rounds = []

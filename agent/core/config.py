@@ -3,15 +3,28 @@
 Step units are named in each field: *agent steps* are decisions, *environment steps* are
 simulator steps (agent steps × action repeat). CPU defaults were chosen from measurements
 (docs/benchmarks.md): SiLU instead of Mish, latent 64 and MLP 192, 4 MPPI iterations, batch 128, a
-bf16 planning copy with a compiled planning step.
+bf16 planning copy (on CPUs with bf16 matrix units) with a compiled planning step.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
 from agent.errors import ConfigError, unknown_choice
+
+
+@functools.cache
+def native_bf16() -> bool:
+    """Whether this CPU multiplies bfloat16 in hardware (Intel AMX or AVX512-BF16): the default
+    of `ModelConfig.bf16`. Without, PyTorch emulates bf16 matmuls, and they run far slower than
+    fp32 (28x on a 2-core AVX2-only EPYC, docs/benchmarks.md)."""
+    import torch
+
+    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    return any(getattr(torch.cpu, name, lambda: False)() for name in probes)
+
 
 QueryMethod = Literal["optimistic", "uniform", "disagreement", "entropy"]
 QUERY_METHODS: tuple[str, ...] = ("optimistic", "uniform", "disagreement", "entropy")
@@ -37,8 +50,10 @@ class ModelConfig:
     """K_r: members of the reward ensemble."""
     value_members: int = 5
     """K_q: members of the Q ensemble (each with a target copy)."""
-    bf16: bool = True
-    """Run forward passes under bfloat16 autocast (AMX on this CPU); weights stay fp32."""
+    bf16: bool = field(default_factory=native_bf16)
+    """Run forward passes under bfloat16 autocast, and plan with a bf16 copy of the model;
+    weights stay fp32. Default: where the CPU has bf16 matrix units (`native_bf16`), else fp32.
+    config.json records the value a run used."""
     policy_log_std_min: float = -5.0
     policy_log_std_max: float = 1.0
 
@@ -439,7 +454,8 @@ def _baseline_schedule(config: AgentConfig, given: frozenset[str]) -> AgentConfi
 
 
 SIZE_PRESETS: dict[str, str] = {
-    "cpu": "default: latent 64, MLP 192, 256 samples, 4 iterations, bf16, compiled planning",
+    "cpu": "default: latent 64, MLP 192, 256 samples, 4 iterations, bf16 where the CPU has it "
+    "natively, compiled planning",
     "tdmpc2": "TD-MPC2's full size: latent 512, MLP 512, 512 samples, 6 iterations, batch 256",
     "tiny": "for tests and the toy task: latent 32, MLP 64, 64 samples, 3 iterations "
     "(baselines: MLPs 2 x 64, batch 64)",

@@ -195,6 +195,33 @@ def test_reward_epochs_reach_every_method():
         config("--reward-epochs", "0")
 
 
+def test_bf16_is_the_default_only_where_the_cpu_multiplies_it_natively(monkeypatch):
+    """Without AMX or AVX512-BF16, PyTorch emulates bf16 matmuls (10x slower planning steps
+    than fp32 on an AVX2 EPYC, docs/benchmarks.md): such a CPU runs fp32 unless told."""
+    import torch
+
+    from agent.cli import _train_config, build_parser
+    from agent.core.config import native_bf16
+
+    def model(*flags):
+        args = build_parser().parse_args(["train", "--task", "door-close-v3", *flags])
+        return _train_config(args).model
+
+    for amx, avx512_bf16, expected in [
+        (True, False, True),
+        (False, True, True),
+        (False, False, False),
+    ]:
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda v=amx: v)
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda v=avx512_bf16: v)
+        native_bf16.cache_clear()
+        assert model().bf16 is expected
+        assert model("--bf16").bf16 and not model("--no-bf16").bf16
+    monkeypatch.undo()
+    native_bf16.cache_clear()  # what this CPU has, for the tests after this one
+    assert not model("--size", "tiny").bf16 and model("--size", "tiny", "--bf16").bf16
+
+
 def test_the_agent_worker_sets_when_peoples_labels_are_fitted():
     from agent.cli import _train_config, build_parser
 
