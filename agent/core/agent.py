@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import logging
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -17,12 +18,14 @@ import torch.nn.functional as F
 from agent.core import queries
 from agent.core.bonus import NO_BONUS, Betas, BonusTuner
 from agent.core.buffer import ReplayBuffer
-from agent.core.config import AgentConfig, OptimConfig
+from agent.core.config import AgentConfig, OptimConfig, native_bf16
 from agent.core.planner import OptimisticMPPI
 from agent.core.reward_learning import LabelledPairs, bradley_terry_loss
 from agent.core.uncertainty import knn_state_entropy
 from agent.core.world_model import WorldModel
 from agent.preferences import QueryPair
+
+log = logging.getLogger(__name__)
 
 
 def autocast(enabled: bool):
@@ -223,6 +226,11 @@ class UBP2Agent:
         # The planner runs forward passes only: give it a bf16 copy of the model (native bf16
         # kernels, no autocast casts), refreshed from the fp32 weights before each plan.
         self.plan_model = self.model
+        if config.model.bf16 and not native_bf16():
+            log.warning(
+                "bf16 on a CPU without bf16 matrix units: expect several times slower "
+                "steps than fp32 (--no-bf16)"
+            )
         if config.model.bf16:
             self.plan_model = copy.deepcopy(self.model).to(torch.bfloat16).requires_grad_(False)
         self._plan_model_stale = False
