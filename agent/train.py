@@ -3,7 +3,8 @@
 Writes into `out_dir`: `config.json` (resolved settings; a run resumed with other settings, e.g.
 a larger `env_steps`, rewrites it and lists each change and the env step it took effect at in
 `resumed_with.json`), `metrics.csv` (one row per training
-episode; evaluation columns filled when an evaluation ran), `summary.json`, and `checkpoint/`
+episode; evaluation columns filled when an evaluation ran), `machines.jsonl` (the CPU each start
+and resume ran on, from which env step), `summary.json`, and `checkpoint/`
 (written at episode ends, atomically; `resume=True` continues from it). With
 `run.keep_checkpoints`, every scheduled checkpoint is also kept as `checkpoints/env<step>/`;
 `branch()` starts a new run folder from one of them.
@@ -33,6 +34,7 @@ from agent.envs import make_env
 from agent.envs.types import PreferenceEnv
 from agent.errors import ConfigError
 from agent.feedback import FeedbackSource
+from agent.machine import describe as describe_machine
 from agent.preferences import QueryPair
 from agent.runlock import LOCK_NAME, lock_run_folder
 from agent.stopping import Stopped, deferred_stop, stop_requested
@@ -66,6 +68,8 @@ TIMED_PARTS = ("select", "reward_fit", "eval", "checkpoint")
 # Columns PART_s: seconds since the previous row spent outside acting and updating (a row's
 # episode, then what follows it: a remote source's round and the checkpoint land in the next row).
 METRIC_FIELDS += [f"{part}_s" for part in TIMED_PARTS]
+MACHINES = "machines.jsonl"
+"""One line per start or resume of the run: its env step and `agent.machine.describe()`."""
 
 
 @dataclass
@@ -189,6 +193,7 @@ class Trainer:
             self._write_config()
             with (self.out / "metrics.csv").open("w", newline="") as f:
                 csv.DictWriter(f, METRIC_FIELDS).writeheader()
+            (self.out / MACHINES).unlink(missing_ok=True)  # of a start whose checkpoint is gone
 
     def _write_config(self) -> None:
         (self.out / "config.json").write_text(json.dumps(self.config.to_dict(), indent=2))
@@ -228,6 +233,8 @@ class Trainer:
         done = self.out / "summary.json"
         if s.env_step >= r.env_steps and done.exists():  # resumed when already finished
             return json.loads(done.read_text())
+        with (self.out / MACHINES).open("a") as f:  # wall clocks compare on one machine only
+            f.write(json.dumps({"from_env_step": s.env_step, **describe_machine()}) + "\n")
         started = time.perf_counter() - s.wall_s
         # A scripted teacher's run stops at an episode end when asked (Ctrl-C, SIGTERM): it
         # may be hours from its last scheduled checkpoint. A run taught through the service
@@ -518,6 +525,7 @@ class Trainer:
             "wall_s": round(self.state.wall_s, 1),
             "finished_wall_s": round(finished_wall_s, 1),
             "after_last_row_s": {part: round(self._spent[part], 2) for part in TIMED_PARTS},
+            "machines": [json.loads(line) for line in (self.out / MACHINES).open()],
         }
 
     def _save_checkpoint(self) -> None:

@@ -31,6 +31,7 @@ TIME_COLUMNS = {
 TARGET = 0.8
 """Evaluation success the issues ask a method to reach within the last fixed step."""
 SECTION = "learning"
+NOT_RECORDED = "not recorded"
 
 
 @dataclass
@@ -51,6 +52,9 @@ class Run:
     spent: dict[str, float] | None = None
     """Seconds in each of `TIME_COLUMNS`, when every row has them (runs from before the
     columns existed have none)."""
+    cpus: tuple[str, ...] = ()
+    """The CPUs its starts and resumes ran on (`summary.json`'s `machines`), with
+    `NOT_RECORDED` for the steps before the first record."""
 
 
 @dataclass
@@ -129,9 +133,19 @@ def load(results: Path) -> Results:
                 finished=bool(summary),
                 plan_success=float(np.mean(planned)) if planned else None,
                 spent=_spent(rows),
+                cpus=_cpus(summary),
             )
         )
     return out
+
+
+def _cpus(summary: dict) -> tuple[str, ...]:
+    machines = summary.get("machines", [])
+    cpus = [] if machines and machines[0]["from_env_step"] == 0 else [NOT_RECORDED]
+    for machine in machines:
+        if machine["cpu"] not in cpus:
+            cpus.append(machine["cpu"])
+    return tuple(cpus)
 
 
 def _spent(rows: list[dict]) -> dict[str, float] | None:
@@ -221,6 +235,7 @@ def build(
             cells.append(f"{np.mean(switch):,.0f}" if switch else "–")
             cells.append(f"{np.mean(wall):.2f}" if wall else "–")
             lines.append("| " + " | ".join(cells) + " |")
+    lines += _machines_lines(data)
     rank_table, unranked = _rank_table(per_task)
     if rank_table:
         ranks = mean_ranks(rank_table)
@@ -318,6 +333,31 @@ def _overall_table(curves: dict[str, Curve | None], tasks: int, title: str) -> l
             cells = "".join(f"| {_at(c, s)} " for s in FIXED_STEPS)
             lines.append(f"| {label} | {c.runs}×{tasks} {cells}|")
     return lines
+
+
+def _machines_lines(data: Results) -> list[str]:
+    """Which CPU each run's wall clock was measured on: the wall column compares only runs on
+    the same one."""
+    by_cpus: dict[tuple[str, ...], list[Run]] = {}
+    for run in data.runs:
+        by_cpus.setdefault(run.cpus, []).append(run)
+    if len(by_cpus) < 2:
+        cpus = next(iter(by_cpus), ())
+        return [] if cpus in ((), (NOT_RECORDED,)) else ["", f"Every run ran on {', '.join(cpus)}."]
+    parts = []
+    for cpus, runs in sorted(by_cpus.items(), key=lambda kv: (NOT_RECORDED in kv[0], kv[0])):
+        groups: dict[tuple[str, str], int] = {}
+        for r in runs:
+            groups[r.task, r.label] = groups.get((r.task, r.label), 0) + 1
+        where = ", ".join(f"{task} {label} ×{n}" for (task, label), n in sorted(groups.items()))
+        if cpus == (NOT_RECORDED,):
+            where = f"{len(runs)} run" + "s" * (len(runs) != 1)
+        parts.append(f"{' then '.join(cpus)}: {where}")
+    return [
+        "",
+        "The CPUs the wall clocks were measured on (`summary.json`'s `machines`; the wall "
+        "column compares only runs on the same CPU): " + "; ".join(parts) + ".",
+    ]
 
 
 def _time_table(data: Results) -> list[str]:

@@ -4,6 +4,7 @@ import csv
 import importlib.util
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -181,6 +182,33 @@ def test_report_shows_where_the_wall_time_went_in_the_runs_that_time_it(tmp_path
         "| door-close-v3 | ubp2 | 2 | 10% | 20% | 5% | 1% | 64% |",
         "| door-close-v3 | pebble | 1 | 10% | 20% | 0% | 1% | 69% |",
     ]
+
+
+def test_report_says_which_cpu_each_runs_wall_clock_was_measured_on(tmp_path):
+    results = tmp_path / "results"
+    _fake_run(results, "door-close-v3", "ubp2", 0, [0.0] * 10)  # from before the record
+    title = "The CPUs the wall clocks were measured on"
+    assert not any(line.startswith(title) for line in build(results, None, reps=50).splitlines())
+
+    def ran_on(label, seed, *parts):
+        _fake_run(results, "door-close-v3", label, seed, [0.0] * 10)
+        summary = results / "door-close-v3" / label / f"seed{seed}" / "summary.json"
+        machines = [{"from_env_step": step, "cpu": cpu, "cores": 2} for step, cpu in parts]
+        summary.write_text(json.dumps({**json.loads(summary.read_text()), "machines": machines}))
+
+    ran_on("mrn", 0, (0, "AMD EPYC"))
+    ran_on("mrn", 1, (0, "AMD EPYC"), (40_000, "AMD EPYC"))  # resumed on the same kind
+    ran_on("rune", 0, (0, "Xeon"), (50_000, "AMD EPYC"))
+    ran_on("pebble", 0, (30_000, "AMD EPYC"))  # started before the record existed
+    line = next(x for x in build(results, None, reps=50).splitlines() if x.startswith(title))
+    assert line.endswith(
+        "AMD EPYC: door-close-v3 mrn ×2; Xeon then AMD EPYC: door-close-v3 rune ×1; "
+        "not recorded: 1 run; not recorded then AMD EPYC: door-close-v3 pebble ×1."
+    )
+    # one CPU for every run: said once
+    for label in ("pebble", "rune", "ubp2"):
+        shutil.rmtree(results / "door-close-v3" / label)
+    assert "\nEvery run ran on AMD EPYC.\n" in build(results, None, reps=50)
 
 
 def test_an_incomplete_task_keeps_the_comparison_on_the_finished_ones(tmp_path):

@@ -16,6 +16,7 @@ from agent.core.budget import BudgetExceededError, PreferenceBudget
 from agent.core.config import task_defaults
 from agent.errors import ConfigError
 from agent.feedback import TeacherFeedback
+from agent.machine import cpu_name
 from agent.preferences import Answer, Choice
 from agent.runlock import LOCK_NAME, RunFolderInUseError, in_use, lock_run_folder
 from agent.stopping import Stopped
@@ -136,7 +137,7 @@ def test_resuming_a_finished_run_leaves_its_files_as_they_were(tmp_path):
     # (a grid resumes every run it is given; its summary keeps the times of the real finish)
     feedback = TeacherFeedback(make_teacher("oracle", seed=0))
     summary = Trainer(_short_config(env_steps=200), tmp_path, feedback).run()
-    files = ("summary.json", "metrics.csv", "config.json")
+    files = ("summary.json", "metrics.csv", "config.json", "machines.jsonl")
     before = {name: (tmp_path / name).read_bytes() for name in files}
     again = Trainer(_short_config(env_steps=200), tmp_path, feedback, resume=True).run()
     assert again == summary == json.loads(before["summary.json"])
@@ -167,6 +168,15 @@ def test_resume_continues_without_repeating_or_losing_labels(tmp_path):
     assert json.loads((tmp_path / "config.json").read_text())["run"]["env_steps"] == 800
     resumed_with = json.loads((tmp_path / "resumed_with.json").read_text())
     assert resumed_with == [{"env_step": 400, "changes": {"run.env_steps": [400, 800]}}]
+    # and what each part ran on, since wall clocks compare only on one kind of machine
+    machines = json.loads((tmp_path / "summary.json").read_text())["machines"]
+    assert [m["from_env_step"] for m in machines] == [0, 400]
+    assert machines[0]["cpu"] == cpu_name() and machines[0]["cores"] == os.cpu_count()
+    # a start from scratch in the folder forgets the starts before it
+    oracle = TeacherFeedback(make_teacher("oracle", 0))
+    Trainer(_short_config(env_steps=200), tmp_path, oracle).run()
+    machines = json.loads((tmp_path / "summary.json").read_text())["machines"]
+    assert [m["from_env_step"] for m in machines] == [0]
 
 
 def test_a_stop_asked_for_mid_run_saves_at_that_episode_and_the_resumed_run_matches(tmp_path):
