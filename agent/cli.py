@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 from collections.abc import Sequence
@@ -257,9 +258,24 @@ def _train_config(args: argparse.Namespace):
     return config.validate()
 
 
-def _cmd_train(args: argparse.Namespace) -> int:
-    import json
+def _keep_precision(config, args: argparse.Namespace, folder: Path):
+    """A resumed run keeps the precision it started in (its config.json) unless `--bf16` or
+    `--no-bf16` says otherwise: the default follows the CPU, and a resume on another kind of
+    CPU would otherwise change it mid-run."""
+    from dataclasses import replace
 
+    path = folder / "config.json"
+    if args.bf16 is not None or not path.exists():
+        return config
+    recorded = json.loads(path.read_text()).get("model", {}).get("bf16")
+    if recorded is None or recorded == config.model.bf16:
+        return config
+    precision = "bf16" if recorded else "fp32"
+    logging.getLogger(__name__).info("resuming in %s, as the run started", precision)
+    return replace(config, model=replace(config.model, bf16=recorded))
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from agent.errors import ConfigError
@@ -294,6 +310,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
             progress.update(bar, completed=row["env_step"], live=live)
 
         resume, branched = args.resume, False
+        if resume and (args.out / "checkpoint").exists():
+            config = _keep_precision(config, args, args.out)
         if args.branch_from is not None and not (resume and (args.out / "checkpoint").exists()):
             step = branch(args.branch_from, args.out)
             resume = branched = True
@@ -537,7 +555,6 @@ def _token(args: argparse.Namespace) -> str:
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
-    import json
     import time
     from dataclasses import asdict
 
@@ -548,6 +565,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     config = _train_config(args)
     r = config.run
     resume = not args.fresh and (args.out / "checkpoint" / "trainer.json").exists()
+    if resume:
+        config = _keep_precision(config, args, args.out)
     # A resumed run keeps its experiment; a new one gets a new experiment (pair keys are
     # query ids, which start again at 0), unless named explicitly.
     marker = args.out / "experiment.json"

@@ -1,3 +1,4 @@
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -195,7 +196,7 @@ def test_reward_epochs_reach_every_method():
         config("--reward-epochs", "0")
 
 
-def test_bf16_is_the_default_only_where_the_cpu_multiplies_it_natively(monkeypatch):
+def test_bf16_is_the_default_only_where_the_cpu_multiplies_it_natively(monkeypatch, tmp_path):
     """Without AMX or AVX512-BF16, PyTorch emulates bf16 matmuls (10x slower planning steps
     than fp32 on an AVX2 EPYC, docs/benchmarks.md): such a CPU runs fp32 unless told."""
     import torch
@@ -217,6 +218,16 @@ def test_bf16_is_the_default_only_where_the_cpu_multiplies_it_natively(monkeypat
         native_bf16.cache_clear()
         assert model().bf16 is expected
         assert model("--bf16").bf16 and not model("--no-bf16").bf16
+    # A run started in bf16 (on an AMX host) and resumed here goes on in bf16 unless told.
+    from agent.cli import _keep_precision
+
+    def resumed(folder, *flags):
+        args = build_parser().parse_args(["train", "--resume", "--out", str(folder), *flags])
+        return _keep_precision(_train_config(args), args, folder).model.bf16
+
+    (tmp_path / "config.json").write_text(json.dumps({"model": {"bf16": True}}))
+    assert resumed(tmp_path) and not resumed(tmp_path, "--no-bf16")
+    assert not resumed(tmp_path / "new")  # nothing recorded: this CPU's default
     monkeypatch.undo()
     native_bf16.cache_clear()  # what this CPU has, for the tests after this one
     assert not model("--size", "tiny").bf16 and model("--size", "tiny", "--bf16").bf16
