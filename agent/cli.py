@@ -310,9 +310,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
             progress.update(bar, completed=row["env_step"], live=live)
 
         resume, branched = args.resume, False
-        if resume and (args.out / "checkpoint").exists():
+        continuing = resume and (args.out / "checkpoint").exists()
+        if continuing:
             config = _keep_precision(config, args, args.out)
-        if args.branch_from is not None and not (resume and (args.out / "checkpoint").exists()):
+        if args.branch_from is not None and not continuing:
             step = branch(args.branch_from, args.out)
             resume = branched = True
         try:

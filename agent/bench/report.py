@@ -11,6 +11,7 @@ seeds, so that a new task's first runs do not hide the comparison on the finishe
 from __future__ import annotations
 
 import csv
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -346,9 +347,7 @@ def _machines_lines(data: Results) -> list[str]:
         return [] if cpus in ((), (NOT_RECORDED,)) else ["", f"Every run ran on {', '.join(cpus)}."]
     parts = []
     for cpus, runs in sorted(by_cpus.items(), key=lambda kv: (NOT_RECORDED in kv[0], kv[0])):
-        groups: dict[tuple[str, str], int] = {}
-        for r in runs:
-            groups[r.task, r.label] = groups.get((r.task, r.label), 0) + 1
+        groups = Counter((r.task, r.label) for r in runs)
         where = ", ".join(f"{task} {label} ×{n}" for (task, label), n in sorted(groups.items()))
         if cpus == (NOT_RECORDED,):
             where = f"{len(runs)} run" + "s" * (len(runs) != 1)
