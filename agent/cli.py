@@ -393,7 +393,9 @@ def _add_bench_commands(sub) -> None:
     )
     report.set_defaults(run=_cmd_bench_report)
     status = kinds.add_parser(
-        "status", help="each run: finished, running or stopped; how far; how long to go"
+        "status",
+        help="each run: finished, running, stopped or restarts (no checkpoint); how far; "
+        "how long to go",
     )
     status.add_argument("--results", type=Path, default=Path("benchmarks/results/learning"))
     status.set_defaults(run=_cmd_bench_status)

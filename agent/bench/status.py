@@ -3,7 +3,10 @@
 A grid of 100k-step runs takes hours per run, so while one goes its user wants to know, without
 opening CSVs: which runs are finished, which are being written now (a trainer holds the run
 folder's lock, `agent/runlock.py`) and which stopped part-way and wait for the grid command to
-resume them; how far each is; and how long the rest would take.
+resume them; how far each is; and how long the rest would take. A stopped run whose folder
+has no checkpoint (checkpoints are git-ignored, so a fresh checkout of committed metrics has
+none) is told apart: the grid command starts it again from step 0, and its time to go counts
+every step.
 
 A run's pace changes at the budget switch: while it plans and asks for labels, a model-based
 run takes 2 to 9 times as long per env step as after it, when it acts with π (medians of the
@@ -39,7 +42,8 @@ class RunStatus:
     label: str
     seed: int
     state: str
-    """"finished", "running" (another process writes it now) or "stopped" (resumable)."""
+    """"finished", "running" (another process writes it now), "stopped" (resumable from its
+    checkpoint) or "restarts" (stopped without a checkpoint: resuming starts it from step 0)."""
     env_step: int
     target: int | None
     """The run's `env_steps` setting (from its config.json)."""
@@ -63,17 +67,19 @@ class RunStatus:
     def to_go_s(self) -> float | None:
         if self.state == "finished" or self.target is None or self.recent_s_per_step is None:
             return None
-        left = max(0, self.target - self.env_step)
+        start = 0 if self.state == "restarts" else self.env_step
+        left = max(0, self.target - start)
         asking_pace = self.recent_s_per_step
-        if self.phase == "seed" and self.planning_s_per_step is not None:
+        from_seed_steps = self.phase == "seed" or self.state == "restarts"
+        if from_seed_steps and self.planning_s_per_step is not None:
             asking_pace = self.planning_s_per_step
         if (
             self.switch_step is None
             or self.after_switch_s_per_step is None
-            or self.env_step >= self.switch_step  # past it (or still asking after it: unknown)
+            or start >= self.switch_step  # past it (or still asking after it: unknown)
         ):
             return left * asking_pace
-        asking = min(left, max(0, self.switch_step - self.env_step))
+        asking = min(left, max(0, self.switch_step - start))
         return asking * asking_pace + (left - asking) * self.after_switch_s_per_step
 
 
@@ -127,8 +133,10 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
             state = "finished"
         elif in_use(folder):
             state = "running"
-        else:
+        elif (folder / "checkpoint" / "trainer.json").exists():
             state = "stopped"
+        else:
+            state = "restarts"
         evals = [r for r in rows if r.get("eval_success")]
         finished = state == "finished"
         out.append(
@@ -154,14 +162,14 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
             )
         )
     for run in out:
-        if run.state == "finished" or run.phase == "policy":
+        if run.state == "finished" or (run.phase == "policy" and run.state != "restarts"):
             continue
         method = parse_label(run.label)[0]
         peers = _finished(out, run.task, method)
         if not peers and is_ubp2(run.label):  # a preset nobody has finished yet: UBP2's pace
             peers = _finished(out, run.task, "ubp2")
         run.after_switch_s_per_step = _median([r.after_switch_s_per_step for r in peers])
-        if run.phase == "seed":
+        if run.phase == "seed" or run.state == "restarts":
             run.planning_s_per_step = _median([r.planning_s_per_step for r in peers])
     return out
 
@@ -228,5 +236,9 @@ def render(runs: list[RunStatus], recent_env_steps: int = RECENT_ENV_STEPS) -> s
     counts = {
         state: sum(r.state == state for r in runs) for state in ("finished", "running", "stopped")
     }
-    text.append(", ".join(f"{n} {state}" for state, n in counts.items()))
+    summary = ", ".join(f"{n} {state}" for state, n in counts.items())
+    restarts = sum(r.state == "restarts" for r in runs)
+    if restarts:
+        summary += f", {restarts} without a checkpoint (the grid command starts them again at 0)"
+    text.append(summary)
     return "\n".join(text)

@@ -492,10 +492,19 @@ def test_a_run_stopped_on_request_ends_the_grid_and_is_not_called_a_failure(
 
 
 def _run_folder(
-    folder: Path, rows: list[tuple[int, float, str, str]], target: int, done=False, **config
+    folder: Path,
+    rows: list[tuple[int, float, str, str]],
+    target: int,
+    done=False,
+    checkpoint=True,
+    **config,
 ):
-    """A run folder as the trainer leaves it: rows of (env step, wall s, phase, eval)."""
+    """A run folder as the trainer leaves it: rows of (env step, wall s, phase, eval), and a
+    checkpoint unless `checkpoint` is false (committed metrics in a fresh checkout)."""
     folder.mkdir(parents=True)
+    if checkpoint:
+        (folder / "checkpoint").mkdir()
+        (folder / "checkpoint" / "trainer.json").write_text("{}")
     with (folder / "metrics.csv").open("w", newline="") as f:
         writer = csv.DictWriter(f, METRIC_FIELDS, restval="")
         writer.writeheader()
@@ -518,10 +527,12 @@ def test_status_tells_finished_running_and_stopped_runs_and_the_time_to_go(
     _run_folder(results / "door-close-v3" / "ubp2" / "seed0", pace, 100_000)
     _run_folder(results / "door-close-v3" / "ubp2" / "seed1", pace, 100_000)
     hold_run_folder(results / "door-close-v3" / "ubp2" / "seed1")
+    # the same metrics without a checkpoint (a fresh checkout): resuming starts it from 0
+    _run_folder(results / "door-close-v3" / "ubp2" / "seed2", pace, 100_000, checkpoint=False)
     end = [(100_000, 7200.0, "policy", "1.000")]
     _run_folder(results / "door-close-v3" / "pebble@mistake" / "seed2", end, 100_000, done=True)
     short = [(50_000, 1800.0, "policy", "0.500")]  # a summary of a shorter run: not finished
-    _run_folder(results / "window-close-v3" / "mbp" / "seed0", short, 100_000, done=False)
+    _run_folder(results / "window-close-v3" / "mbp" / "seed0", short, 100_000, checkpoint=False)
 
     assert main(["bench", "status", "--results", str(results)]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -535,8 +546,13 @@ def test_status_tells_finished_running_and_stopped_runs_and_the_time_to_go(
     assert stopped[7:11] == ["plan", "7", "10k:", "0.33"]  # phase, labels, last evaluation
     finished = rows["door-close-v3", "pebble@mistake", "2"]
     assert finished[3] == "finished" and finished[-1] == "-"
-    assert rows["window-close-v3", "mbp", "0"][3] == "stopped"
-    assert lines[-1] == "1 finished, 1 running, 2 stopped"
+    restarts = rows["door-close-v3", "ubp2", "2"]  # all 100,000 steps to go at 1.00 h per 10k
+    assert restarts[3:5] == ["restarts", "15,000"] and restarts[-2:] == ["10.0", "h"]
+    assert rows["window-close-v3", "mbp", "0"][3] == "restarts"
+    assert lines[-1] == (
+        "1 finished, 1 running, 1 stopped, "
+        "2 without a checkpoint (the grid command starts them again at 0)"
+    )
     assert main(["bench", "status", "--results", str(tmp_path / "none")]) == 0
     assert "no runs under" in capsys.readouterr().out
 
