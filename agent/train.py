@@ -190,6 +190,12 @@ class Trainer:
             elif self.state.env_step < r.env_steps:  # goes on: under the settings given now
                 self._record_changed_settings()
         else:
+            if resume and (self.out / "metrics.csv").exists():
+                log.warning(
+                    "no checkpoint in %s to resume from: starting again from env step 0 "
+                    "(its metrics.csv is replaced)",
+                    self.out,
+                )
             self._write_config()
             with (self.out / "metrics.csv").open("w", newline="") as f:
                 csv.DictWriter(f, METRIC_FIELDS).writeheader()

@@ -3,7 +3,9 @@
 import csv
 import fcntl
 import json
+import logging
 import os
+import shutil
 import threading
 from dataclasses import replace
 from pathlib import Path
@@ -177,6 +179,23 @@ def test_resume_continues_without_repeating_or_losing_labels(tmp_path):
     Trainer(_short_config(env_steps=200), tmp_path, oracle).run()
     machines = json.loads((tmp_path / "summary.json").read_text())["machines"]
     assert [m["from_env_step"] for m in machines] == [0]
+
+
+def test_resume_without_a_checkpoint_says_it_starts_again_from_step_0(tmp_path, caplog):
+    """Committed metrics in a fresh checkout have no checkpoint (git-ignored): resuming starts
+    over, and says so instead of seeming to go on."""
+    oracle = TeacherFeedback(make_teacher("oracle", 0))
+    Trainer(_short_config(env_steps=200), tmp_path, oracle).run()
+    shutil.rmtree(tmp_path / "checkpoint")
+    with caplog.at_level(logging.WARNING, logger="agent.train"):
+        again = Trainer(
+            _short_config(env_steps=200),
+            tmp_path,
+            TeacherFeedback(make_teacher("oracle", 0)),
+            resume=True,
+        )
+    assert again.state.env_step == 0 and _rows(tmp_path) == []
+    assert "no checkpoint" in caplog.text and "starting again from env step 0" in caplog.text
 
 
 def test_a_stop_asked_for_mid_run_saves_at_that_episode_and_the_resumed_run_matches(tmp_path):
