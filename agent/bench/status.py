@@ -64,14 +64,19 @@ class RunStatus:
     median of the finished runs of the same task and method."""
 
     @property
+    def goes_on_from(self) -> tuple[int, str]:
+        """(env step, phase) the grid command goes on from: the last row, or the seed steps at
+        step 0 for a run that restarts."""
+        return (0, "seed") if self.state == "restarts" else (self.env_step, self.phase)
+
+    @property
     def to_go_s(self) -> float | None:
         if self.state == "finished" or self.target is None or self.recent_s_per_step is None:
             return None
-        start = 0 if self.state == "restarts" else self.env_step
+        start, phase = self.goes_on_from
         left = max(0, self.target - start)
         asking_pace = self.recent_s_per_step
-        from_seed_steps = self.phase == "seed" or self.state == "restarts"
-        if from_seed_steps and self.planning_s_per_step is not None:
+        if phase == "seed" and self.planning_s_per_step is not None:
             asking_pace = self.planning_s_per_step
         if (
             self.switch_step is None
@@ -162,14 +167,15 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
             )
         )
     for run in out:
-        if run.state == "finished" or (run.phase == "policy" and run.state != "restarts"):
+        phase = run.goes_on_from[1]
+        if run.state == "finished" or phase == "policy":
             continue
         method = parse_label(run.label)[0]
         peers = _finished(out, run.task, method)
         if not peers and is_ubp2(run.label):  # a preset nobody has finished yet: UBP2's pace
             peers = _finished(out, run.task, "ubp2")
         run.after_switch_s_per_step = _median([r.after_switch_s_per_step for r in peers])
-        if run.phase == "seed" or run.state == "restarts":
+        if phase == "seed":
             run.planning_s_per_step = _median([r.planning_s_per_step for r in peers])
     return out
 
