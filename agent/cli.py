@@ -11,6 +11,7 @@ from pathlib import Path
 
 from agent import stopping
 from agent.errors import ConfigError
+from agent.runfolder import has_checkpoint
 from backend.cli import ServiceCommandError
 
 
@@ -310,7 +311,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             progress.update(bar, completed=row["env_step"], live=live)
 
         resume, branched = args.resume, False
-        continuing = resume and (args.out / "checkpoint").exists()
+        continuing = resume and has_checkpoint(args.out)
         if continuing:
             config = _keep_precision(config, args, args.out)
         if args.branch_from is not None and not continuing:
@@ -567,7 +568,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
     config = _train_config(args)
     r = config.run
-    resume = not args.fresh and (args.out / "checkpoint" / "trainer.json").exists()
+    resume = not args.fresh and has_checkpoint(args.out)
     if resume:
         config = _keep_precision(config, args, args.out)
     # A resumed run keeps its experiment; a new one gets a new experiment (pair keys are

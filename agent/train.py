@@ -36,6 +36,7 @@ from agent.errors import ConfigError
 from agent.feedback import FeedbackSource
 from agent.machine import describe as describe_machine
 from agent.preferences import QueryPair
+from agent.runfolder import CHECKPOINT_FILES, has_checkpoint
 from agent.runlock import LOCK_NAME, lock_run_folder
 from agent.stopping import Stopped, deferred_stop, stop_requested
 
@@ -183,7 +184,7 @@ class Trainer:
         self._random = np.random.default_rng(r.seed + 3)
         self._spent = dict.fromkeys(TIMED_PARTS, 0.0)
         self._unfitted_since = time.monotonic()  # of the first label not fitted yet
-        if resume and (self.out / "checkpoint" / "trainer.json").exists():
+        if resume and has_checkpoint(self.out):
             self._load_checkpoint()
             if not (self.out / "config.json").exists():  # a branch: its own settings
                 self._write_config()
@@ -595,9 +596,6 @@ class Trainer:
             writer.writerows(rows)
 
 
-CHECKPOINT_FILES = ("agent.pt", "buffer.npz", "trainer.json")
-
-
 def branch(checkpoint: Path, out: Path) -> int:
     """Make `out` a new run that continues from `checkpoint` (a run's `checkpoint/` or one kept
     under `checkpoints/`): the agent, buffer, labels and metrics up to that step are copied, and
@@ -614,11 +612,14 @@ def branch(checkpoint: Path, out: Path) -> int:
     if (out / "checkpoint").exists() or (out / "metrics.csv").exists():
         raise ConfigError(f"{out} already holds a run; branch into a new folder")
     out.mkdir(parents=True, exist_ok=True)
-    shutil.copytree(checkpoint, out / "checkpoint", ignore=shutil.ignore_patterns("metrics.csv"))
-    shutil.copy2(metrics, out / "metrics.csv")
     env_step = json.loads((checkpoint / "trainer.json").read_text())["state"]["env_step"]
     note = {"checkpoint": str(checkpoint.resolve()), "env_step": env_step}
     (out / "branched_from.json").write_text(json.dumps(note, indent=2))
+    shutil.copy2(metrics, out / "metrics.csv")
+    staged = out / "checkpoint.tmp"  # renamed whole: a copy cut short is never resumed from
+    shutil.rmtree(staged, ignore_errors=True)
+    shutil.copytree(checkpoint, staged, ignore=shutil.ignore_patterns("metrics.csv"))
+    staged.rename(out / "checkpoint")
     return env_step
 
 
@@ -638,7 +639,8 @@ def changed_settings(old: dict, new: dict, prefix: str = "") -> dict[str, list]:
 def unbranch(out: Path) -> None:
     """Remove what `branch` (and a trainer that could not load it) put in `out`."""
     out = Path(out)
-    shutil.rmtree(out / "checkpoint", ignore_errors=True)
+    for name in ("checkpoint", "checkpoint.tmp"):
+        shutil.rmtree(out / name, ignore_errors=True)
     for name in ("metrics.csv", "branched_from.json", "config.json", LOCK_NAME):
         (out / name).unlink(missing_ok=True)
 

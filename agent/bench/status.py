@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agent.bench.grid import is_ubp2, parse_label, read_json, run_key
+from agent.runfolder import has_checkpoint
 from agent.runlock import in_use
 
 RECENT_ENV_STEPS = 5_000
@@ -138,7 +139,7 @@ def collect(results: Path, recent_env_steps: int = RECENT_ENV_STEPS) -> list[Run
             state = "finished"
         elif in_use(folder):
             state = "running"
-        elif (folder / "checkpoint" / "trainer.json").exists():
+        elif has_checkpoint(folder):
             state = "stopped"
         else:
             state = "restarts"

@@ -1,4 +1,5 @@
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -262,6 +263,17 @@ def test_train_branches_from_a_kept_checkpoint_and_refuses_one_that_does_not_fit
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "does not fit these settings" in err[0], err
     assert list(misfit.iterdir()) == []  # nothing half-made left behind: the user can retry
+
+    # a branch cut short (its checkpoint copy unfinished) is not taken for a run to resume,
+    # which would start it afresh and drop --branch-from without a word
+    cut = tmp_path / "cut"
+    (cut / "checkpoint").mkdir(parents=True)
+    shutil.copy2(kept / "agent.pt", cut / "checkpoint" / "agent.pt")
+    shutil.copy2(kept / "metrics.csv", cut / "metrics.csv")
+    again = ["--size", "tiny", "--resume", "--branch-from", str(kept), "--out", str(cut)]
+    assert main(["train", *common, *again]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert not (cut / "summary.json").exists()
 
     out = tmp_path / "mbp"
     more = ["--size", "tiny", "--method", "mbp", "--env-steps", "900"]
