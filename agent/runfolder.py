@@ -1,10 +1,12 @@
 """What makes a run folder resumable, for the trainer and for code that must not import torch
 (the grid, `bench status`, the CLI before it builds a trainer).
 
-A trainer writes its checkpoint into `checkpoint.tmp/` and renames it to `checkpoint/` whole,
-with `trainer.json` written last, so a `checkpoint/trainer.json` marks a complete checkpoint;
-a `checkpoint/` without it is the remains of something interrupted (a branch's copy, a hand
-edit) and is not resumed from.
+A trainer writes a checkpoint into `checkpoint.tmp/`, `trainer.json` last, then moves the old
+`checkpoint/` aside to `checkpoint.old/` and renames the new one into place. So a
+`trainer.json` marks a complete checkpoint, and a save cut off between those two renames (a
+kill or a power cut there) leaves the new checkpoint whole in `checkpoint.tmp/`, which is
+resumed from rather than lost. A `checkpoint/` without `trainer.json` is the remains of
+something else interrupted (a hand edit) and is not resumed from.
 """
 
 from __future__ import annotations
@@ -12,10 +14,22 @@ from __future__ import annotations
 from pathlib import Path
 
 CHECKPOINT = "checkpoint"
+STAGED = "checkpoint.tmp"
+"""Where the trainer writes a checkpoint before renaming it to `CHECKPOINT`."""
 CHECKPOINT_FILES = ("agent.pt", "buffer.npz", "trainer.json")
 MARKER = "trainer.json"
+"""Written last: a checkpoint folder holding it is complete."""
+
+
+def checkpoint_folder(run_folder: Path) -> Path | None:
+    """The complete checkpoint a resume of `run_folder` continues from: `checkpoint/`, or the
+    one a save cut off before renaming it left in `checkpoint.tmp/`; None when there is none."""
+    for name in (CHECKPOINT, STAGED):
+        if (folder := Path(run_folder) / name).joinpath(MARKER).exists():
+            return folder
+    return None
 
 
 def has_checkpoint(run_folder: Path) -> bool:
-    """Whether `run_folder` holds a complete checkpoint that a resume continues from."""
-    return (Path(run_folder) / CHECKPOINT / MARKER).exists()
+    """Whether a resume of `run_folder` continues from a checkpoint (else it starts at 0)."""
+    return checkpoint_folder(run_folder) is not None

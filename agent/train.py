@@ -36,7 +36,7 @@ from agent.errors import ConfigError
 from agent.feedback import FeedbackSource
 from agent.machine import describe as describe_machine
 from agent.preferences import QueryPair
-from agent.runfolder import CHECKPOINT_FILES, has_checkpoint
+from agent.runfolder import CHECKPOINT, CHECKPOINT_FILES, STAGED, checkpoint_folder
 from agent.runlock import LOCK_NAME, lock_run_folder
 from agent.stopping import Stopped, deferred_stop, stop_requested
 
@@ -184,7 +184,15 @@ class Trainer:
         self._random = np.random.default_rng(r.seed + 3)
         self._spent = dict.fromkeys(TIMED_PARTS, 0.0)
         self._unfitted_since = time.monotonic()  # of the first label not fitted yet
-        if resume and has_checkpoint(self.out):
+        found = checkpoint_folder(self.out) if resume else None
+        if found is not None:
+            if found.name != CHECKPOINT:
+                found.rename(self.out / CHECKPOINT)
+                log.warning(
+                    "the last checkpoint save in %s was cut off before it was renamed into "
+                    "place; resuming from the checkpoint it had written",
+                    self.out,
+                )
             self._load_checkpoint()
             if not (self.out / "config.json").exists():  # a branch: its own settings
                 self._write_config()
@@ -201,6 +209,8 @@ class Trainer:
             with (self.out / "metrics.csv").open("w", newline="") as f:
                 csv.DictWriter(f, METRIC_FIELDS).writeheader()
             (self.out / MACHINES).unlink(missing_ok=True)  # of a start whose checkpoint is gone
+            for name in (CHECKPOINT, STAGED, "checkpoint.old"):  # an earlier start's, which a
+                shutil.rmtree(self.out / name, ignore_errors=True)  # resume would mix with this
 
     def _write_config(self) -> None:
         (self.out / "config.json").write_text(json.dumps(self.config.to_dict(), indent=2))
@@ -536,7 +546,7 @@ class Trainer:
         }
 
     def _save_checkpoint(self) -> None:
-        tmp = self.out / "checkpoint.tmp"
+        tmp = self.out / STAGED
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
         torch.save(self.agent.state_dict(), tmp / "agent.pt")
@@ -551,7 +561,7 @@ class Trainer:
             else None,
         }
         (tmp / "trainer.json").write_text(json.dumps(trainer))
-        final = self.out / "checkpoint"
+        final = self.out / CHECKPOINT
         old = self.out / "checkpoint.old"
         shutil.rmtree(old, ignore_errors=True)
         if final.exists():
@@ -563,11 +573,11 @@ class Trainer:
     def _keep_checkpoint(self) -> None:
         kept = self.out / "checkpoints" / f"env{self.state.env_step:07d}"
         shutil.rmtree(kept, ignore_errors=True)
-        shutil.copytree(self.out / "checkpoint", kept)
+        shutil.copytree(self.out / CHECKPOINT, kept)
         shutil.copy2(self.out / "metrics.csv", kept / "metrics.csv")
 
     def _load_checkpoint(self) -> None:
-        folder = self.out / "checkpoint"
+        folder = self.out / CHECKPOINT
         trainer = json.loads((folder / "trainer.json").read_text())
         self.state = LoopState(**trainer["state"])
         self.budget = PreferenceBudget(**trainer["budget"])
@@ -609,17 +619,17 @@ def branch(checkpoint: Path, out: Path) -> int:
         metrics = checkpoint.parent / "metrics.csv"
     if not metrics.exists():
         raise ConfigError(f"no metrics.csv in {checkpoint} or beside it")
-    if (out / "checkpoint").exists() or (out / "metrics.csv").exists():
+    if (out / CHECKPOINT).exists() or (out / "metrics.csv").exists():
         raise ConfigError(f"{out} already holds a run; branch into a new folder")
     out.mkdir(parents=True, exist_ok=True)
     env_step = json.loads((checkpoint / "trainer.json").read_text())["state"]["env_step"]
     note = {"checkpoint": str(checkpoint.resolve()), "env_step": env_step}
     (out / "branched_from.json").write_text(json.dumps(note, indent=2))
     shutil.copy2(metrics, out / "metrics.csv")
-    staged = out / "checkpoint.tmp"  # renamed whole: a copy cut short is never resumed from
+    staged = out / "checkpoint.branch"  # renamed whole: a copy cut short is never resumed from
     shutil.rmtree(staged, ignore_errors=True)
     shutil.copytree(checkpoint, staged, ignore=shutil.ignore_patterns("metrics.csv"))
-    staged.rename(out / "checkpoint")
+    staged.rename(out / CHECKPOINT)
     return env_step
 
 
@@ -639,7 +649,7 @@ def changed_settings(old: dict, new: dict, prefix: str = "") -> dict[str, list]:
 def unbranch(out: Path) -> None:
     """Remove what `branch` (and a trainer that could not load it) put in `out`."""
     out = Path(out)
-    for name in ("checkpoint", "checkpoint.tmp"):
+    for name in (CHECKPOINT, "checkpoint.branch"):
         shutil.rmtree(out / name, ignore_errors=True)
     for name in ("metrics.csv", "branched_from.json", "config.json", LOCK_NAME):
         (out / name).unlink(missing_ok=True)

@@ -20,6 +20,7 @@ from agent.errors import ConfigError
 from agent.feedback import TeacherFeedback
 from agent.machine import cpu_name
 from agent.preferences import Answer, Choice
+from agent.runfolder import has_checkpoint
 from agent.runlock import LOCK_NAME, RunFolderInUseError, in_use, lock_run_folder
 from agent.stopping import Stopped
 from agent.teachers import make_teacher
@@ -196,6 +197,36 @@ def test_resume_without_a_checkpoint_says_it_starts_again_from_step_0(tmp_path, 
         )
     assert again.state.env_step == 0 and _rows(tmp_path) == []
     assert "no checkpoint" in caplog.text and "starting again from env step 0" in caplog.text
+
+
+def test_a_save_cut_off_between_its_renames_is_resumed_from_not_lost(tmp_path, caplog):
+    """A save moves the old checkpoint aside, then renames the new one into place. A kill
+    between the two leaves no checkpoint/; the new one, whole in checkpoint.tmp/, is resumed
+    from, where taking the folder for one without a checkpoint would start the run again at
+    0 and replace its metrics."""
+    oracle = TeacherFeedback(make_teacher("oracle", 0))
+    Trainer(_short_config(env_steps=400), tmp_path, oracle).run()
+    before = _rows(tmp_path)
+    shutil.copytree(tmp_path / "checkpoint", tmp_path / "checkpoint.old")  # the one before
+    (tmp_path / "checkpoint").rename(tmp_path / "checkpoint.tmp")  # the new one, not in place
+    assert has_checkpoint(tmp_path)  # so bench status and the CLI count it too
+    with caplog.at_level(logging.WARNING, logger="agent.train"):
+        again = Trainer(
+            _short_config(env_steps=600),
+            tmp_path,
+            TeacherFeedback(make_teacher("oracle", 0)),
+            resume=True,
+        )
+    assert again.state.env_step == 400 and _rows(tmp_path) == before
+    assert "cut off before it was renamed" in caplog.text
+    again.run()
+    assert [int(r["env_step"]) for r in _rows(tmp_path)][-1] == 600
+    assert not (tmp_path / "checkpoint.tmp").exists()
+    assert not (tmp_path / "checkpoint.old").exists()
+    # a start from scratch leaves nothing of the run before it for a later resume to pick up
+    (tmp_path / "checkpoint").rename(tmp_path / "checkpoint.tmp")
+    Trainer(_short_config(env_steps=200), tmp_path, oracle).close()
+    assert not has_checkpoint(tmp_path)
 
 
 def test_a_stop_asked_for_mid_run_saves_at_that_episode_and_the_resumed_run_matches(tmp_path):
