@@ -712,7 +712,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         help="...or this many seconds after the first of them came in (default 60)",
     )
-    agent.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    agent.add_argument(
+        "--fresh", action="store_true", help="start over (discards the folder's checkpoint)"
+    )
     agent.set_defaults(run=_cmd_agent, out=Path("data/agent"))
 
     teacher = sub.add_parser("teacher", help="a scripted teacher answering through the service")

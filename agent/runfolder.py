@@ -16,6 +16,8 @@ from pathlib import Path
 CHECKPOINT = "checkpoint"
 STAGED = "checkpoint.tmp"
 """Where the trainer writes a checkpoint before renaming it to `CHECKPOINT`."""
+ASIDE = "checkpoint.old"
+"""Where the trainer moves the checkpoint it replaces, for the moment between the renames."""
 CHECKPOINT_FILES = ("agent.pt", "buffer.npz", "trainer.json")
 MARKER = "trainer.json"
 """Written last: a checkpoint folder holding it is complete."""

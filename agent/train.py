@@ -36,7 +36,7 @@ from agent.errors import ConfigError
 from agent.feedback import FeedbackSource
 from agent.machine import describe as describe_machine
 from agent.preferences import QueryPair
-from agent.runfolder import CHECKPOINT, CHECKPOINT_FILES, STAGED, checkpoint_folder
+from agent.runfolder import ASIDE, CHECKPOINT, CHECKPOINT_FILES, STAGED, checkpoint_folder
 from agent.runlock import LOCK_NAME, lock_run_folder
 from agent.stopping import Stopped, deferred_stop, stop_requested
 
@@ -209,8 +209,8 @@ class Trainer:
             with (self.out / "metrics.csv").open("w", newline="") as f:
                 csv.DictWriter(f, METRIC_FIELDS).writeheader()
             (self.out / MACHINES).unlink(missing_ok=True)  # of a start whose checkpoint is gone
-            for name in (CHECKPOINT, STAGED, "checkpoint.old"):  # an earlier start's, which a
-                shutil.rmtree(self.out / name, ignore_errors=True)  # resume would mix with this
+            for name in (CHECKPOINT, STAGED, ASIDE):  # an earlier start's, which a resume
+                shutil.rmtree(self.out / name, ignore_errors=True)  # would mix with this one
 
     def _write_config(self) -> None:
         (self.out / "config.json").write_text(json.dumps(self.config.to_dict(), indent=2))
@@ -562,7 +562,7 @@ class Trainer:
         }
         (tmp / "trainer.json").write_text(json.dumps(trainer))
         final = self.out / CHECKPOINT
-        old = self.out / "checkpoint.old"
+        old = self.out / ASIDE
         shutil.rmtree(old, ignore_errors=True)
         if final.exists():
             final.rename(old)

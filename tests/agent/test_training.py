@@ -55,6 +55,11 @@ def _rows(out: Path) -> list[dict]:
     return list(csv.DictReader((out / "metrics.csv").open()))
 
 
+def _resumed(out: Path, env_steps: int) -> Trainer:
+    oracle = TeacherFeedback(make_teacher("oracle", 0))
+    return Trainer(_short_config(env_steps=env_steps), out, oracle, resume=True)
+
+
 def test_budget_rules():
     budget = PreferenceBudget(total=5)
     assert budget.grant(10) == 5
@@ -189,12 +194,7 @@ def test_resume_without_a_checkpoint_says_it_starts_again_from_step_0(tmp_path, 
     Trainer(_short_config(env_steps=200), tmp_path, oracle).run()
     shutil.rmtree(tmp_path / "checkpoint")
     with caplog.at_level(logging.WARNING, logger="agent.train"):
-        again = Trainer(
-            _short_config(env_steps=200),
-            tmp_path,
-            TeacherFeedback(make_teacher("oracle", 0)),
-            resume=True,
-        )
+        again = _resumed(tmp_path, env_steps=200)
     assert again.state.env_step == 0 and _rows(tmp_path) == []
     assert "no checkpoint" in caplog.text and "starting again from env step 0" in caplog.text
 
@@ -211,12 +211,7 @@ def test_a_save_cut_off_between_its_renames_is_resumed_from_not_lost(tmp_path, c
     (tmp_path / "checkpoint").rename(tmp_path / "checkpoint.tmp")  # the new one, not in place
     assert has_checkpoint(tmp_path)  # so bench status and the CLI count it too
     with caplog.at_level(logging.WARNING, logger="agent.train"):
-        again = Trainer(
-            _short_config(env_steps=600),
-            tmp_path,
-            TeacherFeedback(make_teacher("oracle", 0)),
-            resume=True,
-        )
+        again = _resumed(tmp_path, env_steps=600)
     assert again.state.env_step == 400 and _rows(tmp_path) == before
     assert "cut off before it was renamed" in caplog.text
     again.run()
