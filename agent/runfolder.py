@@ -18,9 +18,11 @@ STAGED = "checkpoint.tmp"
 """Where the trainer writes a checkpoint before renaming it to `CHECKPOINT`."""
 ASIDE = "checkpoint.old"
 """Where the trainer moves the checkpoint it replaces, for the moment between the renames."""
-CHECKPOINT_FILES = ("agent.pt", "buffer.npz", "trainer.json")
+BRANCHING = "checkpoint.branch"
+"""Where a branch copies its source checkpoint before renaming it to `CHECKPOINT`."""
 MARKER = "trainer.json"
 """Written last: a checkpoint folder holding it is complete."""
+CHECKPOINT_FILES = ("agent.pt", "buffer.npz", MARKER)
 
 
 def checkpoint_folder(run_folder: Path) -> Path | None:

@@ -36,7 +36,15 @@ from agent.errors import ConfigError
 from agent.feedback import FeedbackSource
 from agent.machine import describe as describe_machine
 from agent.preferences import QueryPair
-from agent.runfolder import ASIDE, CHECKPOINT, CHECKPOINT_FILES, STAGED, checkpoint_folder
+from agent.runfolder import (
+    ASIDE,
+    BRANCHING,
+    CHECKPOINT,
+    CHECKPOINT_FILES,
+    MARKER,
+    STAGED,
+    checkpoint_folder,
+)
 from agent.runlock import LOCK_NAME, lock_run_folder
 from agent.stopping import Stopped, deferred_stop, stop_requested
 
@@ -560,7 +568,7 @@ class Trainer:
             if hasattr(self.feedback, "state_dict")
             else None,
         }
-        (tmp / "trainer.json").write_text(json.dumps(trainer))
+        (tmp / MARKER).write_text(json.dumps(trainer))
         final = self.out / CHECKPOINT
         old = self.out / ASIDE
         shutil.rmtree(old, ignore_errors=True)
@@ -578,7 +586,7 @@ class Trainer:
 
     def _load_checkpoint(self) -> None:
         folder = self.out / CHECKPOINT
-        trainer = json.loads((folder / "trainer.json").read_text())
+        trainer = json.loads((folder / MARKER).read_text())
         self.state = LoopState(**trainer["state"])
         self.budget = PreferenceBudget(**trainer["budget"])
         self.outstanding = {int(k): _pair_from_json(v) for k, v in trainer["outstanding"].items()}
@@ -622,11 +630,11 @@ def branch(checkpoint: Path, out: Path) -> int:
     if (out / CHECKPOINT).exists() or (out / "metrics.csv").exists():
         raise ConfigError(f"{out} already holds a run; branch into a new folder")
     out.mkdir(parents=True, exist_ok=True)
-    env_step = json.loads((checkpoint / "trainer.json").read_text())["state"]["env_step"]
+    env_step = json.loads((checkpoint / MARKER).read_text())["state"]["env_step"]
     note = {"checkpoint": str(checkpoint.resolve()), "env_step": env_step}
     (out / "branched_from.json").write_text(json.dumps(note, indent=2))
     shutil.copy2(metrics, out / "metrics.csv")
-    staged = out / "checkpoint.branch"  # renamed whole: a copy cut short is never resumed from
+    staged = out / BRANCHING  # renamed whole: a copy cut short is never resumed from
     shutil.rmtree(staged, ignore_errors=True)
     shutil.copytree(checkpoint, staged, ignore=shutil.ignore_patterns("metrics.csv"))
     staged.rename(out / CHECKPOINT)
@@ -649,7 +657,7 @@ def changed_settings(old: dict, new: dict, prefix: str = "") -> dict[str, list]:
 def unbranch(out: Path) -> None:
     """Remove what `branch` (and a trainer that could not load it) put in `out`."""
     out = Path(out)
-    for name in (CHECKPOINT, "checkpoint.branch"):
+    for name in (CHECKPOINT, BRANCHING):
         shutil.rmtree(out / name, ignore_errors=True)
     for name in ("metrics.csv", "branched_from.json", "config.json", LOCK_NAME):
         (out / name).unlink(missing_ok=True)

@@ -30,6 +30,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from agent.runfolder import MARKER
+
 FIELDS = ("env_step", "phase", "episodes", "successes", "success", "mean_return", "wall_s")
 
 
@@ -41,7 +43,7 @@ def evaluate_checkpoint(
     the checkpoint (`act` "trainer"), always plan ("plan") or always use π ("policy")."""
     from agent.train import LoopState, evaluate, evaluation_plans
 
-    state = LoopState(**json.loads((checkpoint / "trainer.json").read_text())["state"])
+    state = LoopState(**json.loads((checkpoint / MARKER).read_text())["state"])
     if act != "trainer":
         state = replace(state, planning=act == "plan")
     agent.load_state_dict(torch.load(checkpoint / "agent.pt", weights_only=False))
