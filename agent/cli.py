@@ -101,8 +101,9 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
     ablations.add_argument(
         "--reward-after-switch",
         choices=REWARD_AFTER_SWITCH,
-        help="TD reward once the budget is spent: the live reward heads (follow, default) or "
-        "a copy frozen at the switch",
+        help="TD reward once the budget is spent: the live reward heads (follow, default), "
+        "a copy frozen at the switch, or the task's true reward (oracle: a diagnostic upper "
+        "bound, not a preference learner)",
     )
     ablations.add_argument(
         "--novelty-coef",

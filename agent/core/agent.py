@@ -119,6 +119,7 @@ def joint_loss(
     counts: torch.Tensor | None = None,
     reward_model: WorldModel | None = None,
     novelty_weight: torch.Tensor | None = None,
+    true_reward: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """The world model's joint loss on sequences obs (H+1, B, D), actions (H, B, A): latent
     consistency of every dynamics member, TD of every Q member on the ensemble-mean predicted
@@ -128,8 +129,10 @@ def joint_loss(
     given, gives the TD target's reward from the observations instead of the live model.
     `novelty_weight` (a 0-dim tensor, so a compiled graph takes every value), when given, adds
     that times each step's state novelty to the TD target's reward (`state_novelty`).
-    Returns the total, its parts (3,), the rolled-out latents (H+1, B, L) and the pairs'
-    member returns, both detached. A pure function of tensors, so it can be compiled."""
+    `true_reward` (H, B), when given, is the TD target's reward instead of any model's (the
+    oracle-reward diagnostic). Returns the total, its parts (3,), the rolled-out latents
+    (H+1, B, L) and the pairs' member returns, both detached. A pure function of tensors, so
+    it can be compiled."""
     horizon, batch = actions.shape[0], obs.shape[1]
     with torch.no_grad():
         next_z = model.encode(obs[1:].reshape(-1, obs.shape[-1])).view(horizon, batch, -1)
@@ -153,7 +156,7 @@ def joint_loss(
             frozen_z = reward_model.encode(obs[:-1].reshape(-1, obs.shape[-1]))
             member_rewards = reward_model.reward(frozen_z, flat_a)
         member_rewards = member_rewards.float()
-        reward = member_rewards.mean(0)
+        reward = member_rewards.mean(0) if true_reward is None else true_reward.reshape(-1)
         if novelty_weight is not None:
             reward = reward + novelty_weight * state_novelty(obs[1:], o.novelty_k)
         flat_next = next_z.reshape(-1, next_z.shape[-1])
@@ -244,6 +247,9 @@ class UBP2Agent:
         self.frozen_reward: WorldModel | None = None
         """With `reward_after_switch='frozen'`: the encoder and reward heads as they were at
         the budget switch (`freeze_reward`), for the TD target and `reward_accuracy`."""
+        self.oracle_reward = False
+        """With `reward_after_switch='oracle'`, from the switch on: the TD target's reward is
+        the buffer's true reward (a diagnostic upper bound; `freeze_reward` sets it)."""
         # The update's forward and backward are compiled as two graphs (fixed shapes: one for
         # each pair-batch size seen, at most 17); 1.15-1.4x faster on CPU (docs/benchmarks.md).
         compiled = config.optim.compile
@@ -283,9 +289,12 @@ class UBP2Agent:
 
     def freeze_reward(self) -> None:
         """The trainer's news that the budget is spent (also after resuming past it): with
-        `reward_after_switch='frozen'`, keep the reward from now on as it is now."""
-        if self.config.optim.reward_after_switch == "frozen" and self.frozen_reward is None:
+        `reward_after_switch='frozen'`, keep the reward from now on as it is now; with
+        'oracle', learn the value from the true reward from now on."""
+        after = self.config.optim.reward_after_switch
+        if after == "frozen" and self.frozen_reward is None:
             self.frozen_reward = copy.deepcopy(self.model).requires_grad_(False)
+        self.oracle_reward = after == "oracle"
 
     def eval_action(self, obs: np.ndarray, planning: bool) -> np.ndarray:
         """What evaluation episodes do: plan with every β = 0 and no noise while the agent
@@ -340,7 +349,12 @@ class UBP2Agent:
         """One joint update of the world model and one of the policy. Returns detached metrics."""
         c, o = self.config, self.config.optim
         horizon = c.planner.horizon
-        obs_np, act_np = buffer.sample_sequences(o.batch_size, horizon, self.rng)
+        obs_np, act_np, true_np = buffer.sample_sequences_with_oracle(
+            o.batch_size, horizon, self.rng
+        )
+        true_reward = None
+        if self.oracle_reward:
+            true_reward = torch.as_tensor(true_np * o.oracle_reward_scale)
         pairs = ()
         if len(self.labels):
             idx = self.rng.integers(len(self.labels), size=min(o.pair_batch, len(self.labels)))
@@ -357,6 +371,7 @@ class UBP2Agent:
                 *pairs,
                 reward_model=self.frozen_reward,
                 novelty_weight=self._novelty_weight(),
+                true_reward=true_reward,
             )
         self.optim.zero_grad(set_to_none=True)
         total.backward()

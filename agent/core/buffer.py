@@ -67,10 +67,18 @@ class ReplayBuffer:
         self, batch: int, horizon: int, rng: np.random.Generator
     ) -> tuple[np.ndarray, np.ndarray]:
         """Random sub-sequences: observations (horizon + 1, B, obs_dim), actions (horizon, B, A)."""
+        obs, actions, _ = self.sample_sequences_with_oracle(batch, horizon, rng)
+        return obs, actions
+
+    def sample_sequences_with_oracle(
+        self, batch: int, horizon: int, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`sample_sequences` and the steps' true rewards (horizon, B), for the oracle-reward
+        diagnostic only (`reward_after_switch='oracle'`); the same draws from `rng`."""
         starts = rng.choice(self.valid_starts(horizon), size=batch)
         idx = starts[None, :] + np.arange(horizon)[:, None]  # (H, B)
         obs = np.concatenate([self.obs[idx], self.next_obs[idx[-1]][None]], axis=0)
-        return obs, self.actions[idx]
+        return obs, self.actions[idx], self._oracle_rewards[idx].astype(np.float32)
 
     def sample_segments(self, count: int, length: int, rng: np.random.Generator) -> np.ndarray:
         """Start indices of `count` random segments from the whole buffer."""

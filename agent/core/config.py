@@ -29,7 +29,7 @@ def native_bf16() -> bool:
 QueryMethod = Literal["optimistic", "uniform", "disagreement", "entropy"]
 QUERY_METHODS: tuple[str, ...] = ("optimistic", "uniform", "disagreement", "entropy")
 VALUE_TARGETS: tuple[str, ...] = ("shared", "per_member")
-REWARD_AFTER_SWITCH: tuple[str, ...] = ("follow", "frozen")
+REWARD_AFTER_SWITCH: tuple[str, ...] = ("follow", "frozen", "oracle")
 
 
 @dataclass(frozen=True)
@@ -178,11 +178,18 @@ class OptimConfig:
     ensemble mean and its own target's deviation from the target mean, so the members' mean
     target is unchanged while their spread carries the reward members' disagreement over the
     long run (docs/algorithm.md)."""
-    reward_after_switch: Literal["follow", "frozen"] = "follow"
+    reward_after_switch: Literal["follow", "frozen", "oracle"] = "follow"
     """What gives the TD target its reward once the budget is spent. 'follow': the live reward
     heads on the live encoder, kept on the labels by the BT term as the encoder moves. 'frozen':
     a copy of the encoder and reward heads taken at the switch (the reward that was measured
-    against the teacher), so the value is learned against a reward that no longer drifts."""
+    against the teacher), so the value is learned against a reward that no longer drifts.
+    'oracle', a diagnostic and never a result: the task's true reward from the replay buffer
+    (times `oracle_reward_scale`), which no preference learner has; it bounds from above what
+    the agent's value and policy learning could make of its buffer after the switch."""
+    oracle_reward_scale: float = 0.05
+    """With `reward_after_switch='oracle'`: the true reward of an agent step is multiplied by
+    this. Meta-World pays at most 10 per env step, so with action repeat 2 the default puts an
+    agent step's reward in [0, 1], the range of the learned reward (tanh members)."""
     novelty_coef: float = 0.0
     """β_n: weight of a state-novelty reward added to the TD target's reward while the budget
     lasts, faded with it (β_n × the fraction of the budget not yet asked; 0 from the switch on).

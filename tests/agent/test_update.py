@@ -200,6 +200,43 @@ def test_a_reward_frozen_at_the_switch_gives_the_td_reward_and_survives_updates_
     assert torch.equal(resumed.segment_returns(buffer, starts, 10), at_switch)
 
 
+def test_the_oracle_diagnostic_takes_the_td_reward_from_the_buffer_only_after_the_switch():
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    buffer._oracle_rewards[:500] = np.arange(500) % 7  # true rewards the model cannot guess
+    o = replace(agent.config.optim, reward_after_switch="oracle", oracle_reward_scale=0.5)
+    agent.config = replace(agent.config, optim=o)
+    obs, actions, true = buffer.sample_sequences_with_oracle(16, 3, np.random.default_rng(1))
+    plain_obs, plain_actions = buffer.sample_sequences(16, 3, np.random.default_rng(1))
+    # the same draws: a run that turns the diagnostic on samples what it would have
+    assert np.array_equal(obs, plain_obs) and np.array_equal(actions, plain_actions)
+    obs, actions, true = (torch.as_tensor(x) for x in (obs, actions, true))
+
+    def value_loss(true_reward=None):
+        torch.manual_seed(0)  # the same policy noise in the target each time
+        args = (agent.model, obs, actions, torch.tensor([0, 2]), o, 3)
+        return agent_module.joint_loss(*args, true_reward=true_reward)[1][1]
+
+    with torch.no_grad():  # the live reward given as the "true" one changes nothing
+        flat = torch.cat([agent.model.encode(obs[0])[None], agent.model.encode(obs[1:-1])])
+        live_reward = agent.model.reward(flat.reshape(-1, flat.shape[-1]), actions.reshape(-1, ACT))
+    assert torch.allclose(value_loss(live_reward.float().mean(0).view(3, 16)), value_loss())
+    assert not torch.allclose(value_loss(true * 0.5), value_loss())
+
+    given = []
+
+    def spy(*args, **kwargs):
+        given.append(kwargs["true_reward"])
+        return agent_module.joint_loss(*args, **kwargs)
+
+    agent._joint_loss = spy
+    agent.update(buffer)  # planning: the learned reward
+    agent.freeze_reward()  # the switch
+    agent.update(buffer)
+    assert given[0] is None
+    assert given[1].shape == (3, o.batch_size) and given[1].max() > 0  # the buffer's, scaled
+    assert set(given[1].flatten().tolist()) <= {0.5 * r for r in range(7)}
+
+
 def test_the_reward_fit_makes_at_most_reward_epochs_passes_and_reports_each():
     agent, buffer = _agent_and_buffer(compile_update=False)
     agent.config = replace(agent.config, optim=replace(agent.config.optim, reward_epochs=3))
