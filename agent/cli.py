@@ -111,6 +111,13 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         help="β_n of a k-NN state-novelty reward in the TD target while planning, faded with "
         "the budget left (UBP2/MBP; default 0: off)",
     )
+    ablations.add_argument(
+        "--policy-target-entropy",
+        type=float,
+        metavar="NATS",
+        help="learn π's entropy coefficient so that π's entropy tracks NATS, as SAC does "
+        "(e.g. -4, minus the action dimension; UBP2/MBP; default: TD-MPC2's fixed 1e-4)",
+    )
     parser.add_argument("--no-compile", action="store_true", help="do not torch.compile")
     parser.add_argument(
         "--bf16",
@@ -250,6 +257,8 @@ def _train_config(args: argparse.Namespace):
         optim = replace(optim, reward_logit_penalty=args.reward_logit_penalty)
     if args.novelty_coef is not None:
         optim = replace(optim, novelty_coef=args.novelty_coef)
+    if args.policy_target_entropy is not None:
+        optim = replace(optim, policy_target_entropy=args.policy_target_entropy)
     baseline = config.baseline
     if args.reward_epochs is not None:
         optim = replace(optim, reward_epochs=args.reward_epochs)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import logging
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -226,6 +227,10 @@ class UBP2Agent:
         # update on CPU, docs/benchmarks.md).
         self.optim = torch.optim.Adam(groups["model"], lr=config.optim.lr, fused=True)
         self.pi_optim = torch.optim.Adam(groups["policy"], lr=config.optim.lr, eps=1e-5, fused=True)
+        # π's entropy coefficient α: fixed (TD-MPC2), or learned with a target entropy (SAC).
+        start = math.log(max(config.optim.entropy_coef, 1e-12))
+        self.log_alpha = torch.tensor(start, requires_grad=True)
+        self.alpha_optim = torch.optim.Adam([self.log_alpha], lr=config.optim.policy_alpha_lr)
         # The planner runs forward passes only: give it a bf16 copy of the model (native bf16
         # kernels, no autocast casts), refreshed from the fp32 weights before each plan.
         self.plan_model = self.model
@@ -402,11 +407,19 @@ class UBP2Agent:
         weights = (
             o.consistency_rho ** torch.arange(horizon + 1, dtype=torch.float32)
         ).repeat_interleave(zs.shape[1])
-        loss = ((o.entropy_coef * log_prob - q / self.q_scale.value) * weights).mean()
+        learned = o.policy_target_entropy is not None
+        alpha = self.log_alpha.detach().exp() if learned else o.entropy_coef
+        loss = ((alpha * log_prob - q / self.q_scale.value) * weights).mean()
         self.pi_optim.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.pi_optim.param_groups[0]["params"], o.grad_clip)
         self.pi_optim.step()
+        if learned:
+            entropy_gap = -log_prob.detach().float().mean() - o.policy_target_entropy
+            alpha_loss = self.log_alpha.exp() * entropy_gap
+            self.alpha_optim.zero_grad(set_to_none=True)
+            alpha_loss.backward()
+            self.alpha_optim.step()
         for p in self._model_params:
             p.grad = None  # Q received gradients through the policy loss; they are not used
         return loss.item(), -log_prob.detach().mean().item()
@@ -494,6 +507,8 @@ class UBP2Agent:
             "model": self.model.state_dict(),
             "optim": self.optim.state_dict(),
             "pi_optim": self.pi_optim.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+            "alpha_optim": self.alpha_optim.state_dict(),
             "tuner": self.tuner.state_dict(),
             "labels": self.labels.state_dict(),
             "q_scale": (self.q_scale.value, self.q_scale.initialised),
@@ -511,6 +526,10 @@ class UBP2Agent:
             optim.load_state_dict(state[key])
             for group in optim.param_groups:
                 group["fused"] = True  # checkpoints from before the fused optimisers say None
+        if "log_alpha" in state:  # checkpoints from before the learned α start at entropy_coef
+            with torch.no_grad():
+                self.log_alpha.copy_(state["log_alpha"])
+            self.alpha_optim.load_state_dict(state["alpha_optim"])
         self.tuner.load_state_dict(state["tuner"])
         self.labels.load_state_dict(state["labels"])
         self.q_scale.value, self.q_scale.initialised = state["q_scale"]

@@ -157,6 +157,15 @@ class OptimConfig:
     value_coef: float = 0.1
     reward_coef: float = 1.0
     entropy_coef: float = 1e-4
+    """α of π's entropy term (TD-MPC2's, fixed), or its starting value with
+    `policy_target_entropy`."""
+    policy_target_entropy: float | None = None
+    """When set, α is learned (SAC's temperature loss, on log α) so that π's entropy tracks
+    this many nats, e.g. −|A|, SAC's target; None keeps α fixed at `entropy_coef`. UBP2's π
+    sits near −10 nats on Meta-World's 4-D actions, where the SAC baselines sit at −4: after
+    the switch π's noise is the agent's only exploration."""
+    policy_alpha_lr: float = 3e-3
+    """Adam's learning rate on log α with `policy_target_entropy`."""
     tau: float = 0.01
     """Polyak rate of the target Q ensemble."""
     grad_clip: float = 20.0
@@ -325,6 +334,13 @@ class AgentConfig:
             raise ConfigError("the novelty coefficient must be >= 0")
         if self.optim.novelty_k < 1:
             raise ConfigError("the novelty term's k must be >= 1")
+        if self.optim.policy_target_entropy is not None and not (
+            self.optim.entropy_coef > 0 and self.optim.policy_alpha_lr > 0
+        ):
+            raise ConfigError(
+                "a learned entropy coefficient needs entropy_coef > 0 (its start) and "
+                "policy_alpha_lr > 0"
+            )
         if self.query.budget < 0:
             raise ConfigError("budget must be >= 0")
         if self.query.refit_labels < 0 or not self.query.refit_after_s >= 0:

@@ -237,6 +237,35 @@ def test_the_oracle_diagnostic_takes_the_td_reward_from_the_buffer_only_after_th
     assert set(given[1].flatten().tolist()) <= {0.5 * r for r in range(7)}
 
 
+def test_a_target_entropy_learns_alpha_towards_it_and_a_checkpoint_keeps_alpha():
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    start = agent.log_alpha.item()
+    entropy = [agent.update(buffer)["pi_entropy"] for _ in range(3)]
+    assert agent.log_alpha.item() == start  # the default: TD-MPC2's fixed coefficient
+
+    def alpha_after_updates(target: float) -> tuple[UBP2Agent, float]:
+        agent, buffer = _agent_and_buffer(compile_update=False)
+        o = replace(agent.config.optim, policy_target_entropy=target, policy_alpha_lr=0.1)
+        agent.config = replace(agent.config, optim=o)
+        for _ in range(3):
+            agent.update(buffer)
+        return agent, agent.log_alpha.exp().item()
+
+    above, alpha_up = alpha_after_updates(max(entropy) + 5.0)
+    _, alpha_down = alpha_after_updates(min(entropy) - 5.0)
+    # entropy below the target: α grows (π is pushed to explore more); above it: α shrinks
+    assert alpha_down < agent.config.optim.entropy_coef < alpha_up
+    resumed, _ = _agent_and_buffer(compile_update=False)
+    resumed.load_state_dict(above.state_dict())
+    assert resumed.log_alpha.item() == above.log_alpha.item()
+    assert resumed.alpha_optim.state_dict()["state"]  # Adam's moments come back too
+    old = above.state_dict()
+    del old["log_alpha"], old["alpha_optim"]  # a checkpoint from before the learned α
+    resumed, _ = _agent_and_buffer(compile_update=False)
+    resumed.load_state_dict(old)
+    assert resumed.log_alpha.exp().item() == pytest.approx(agent.config.optim.entropy_coef)
+
+
 def test_the_reward_fit_makes_at_most_reward_epochs_passes_and_reports_each():
     agent, buffer = _agent_and_buffer(compile_update=False)
     agent.config = replace(agent.config, optim=replace(agent.config.optim, reward_epochs=3))
