@@ -15,11 +15,11 @@ from agent.teachers import make_teacher
 from agent.train import Trainer
 
 
-@pytest.mark.timeout(900)  # about 90 s on an idle 2-core machine
+@pytest.mark.timeout(900)  # about 110 s on an idle 2-core machine
 def test_ubp2_beats_random_actions_on_the_toy_task(tmp_path):
     config = task_defaults("toy-reach")  # 3,000 env steps, budget 100, tiny model
-    # One thread: the tiny model gains nothing from two (130 s on one beside two busy
-    # processes, 137 s on two), and on two it once ran past its timeout there.
+    # One thread: the tiny model gains little from two (idle: 114 s on one, 107 s on two;
+    # beside two busy processes: 130 s and 137 s), and on two it once ran past its timeout.
     config = replace(config, run=replace(config.run, threads=1))
     summary = Trainer(config, tmp_path, TeacherFeedback(make_teacher("oracle", seed=1))).run()
     evals = [r for r in csv.DictReader((tmp_path / "metrics.csv").open()) if r["eval_success"]]
