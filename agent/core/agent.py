@@ -354,12 +354,14 @@ class UBP2Agent:
         """One joint update of the world model and one of the policy. Returns detached metrics."""
         c, o = self.config, self.config.optim
         horizon = c.planner.horizon
-        obs_np, act_np, true_np = buffer.sample_sequences_with_oracle(
-            o.batch_size, horizon, self.rng
-        )
         true_reward = None
-        if self.oracle_reward:
+        if self.oracle_reward:  # the diagnostic: the same draws, and the steps' true rewards
+            obs_np, act_np, true_np = buffer.sample_sequences_with_oracle(
+                o.batch_size, horizon, self.rng
+            )
             true_reward = torch.as_tensor(true_np * o.oracle_reward_scale)
+        else:
+            obs_np, act_np = buffer.sample_sequences(o.batch_size, horizon, self.rng)
         pairs = ()
         if len(self.labels):
             idx = self.rng.integers(len(self.labels), size=min(o.pair_batch, len(self.labels)))
