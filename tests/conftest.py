@@ -8,6 +8,25 @@ import pytest
 # Before anything imports MuJoCo: render offscreen through EGL (Mesa software on CPU machines).
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from tests.service_helpers import FIGURE
+
+# A measured figure a test reports (tests/frontend's `report_figure`) rides on its report's
+# user_properties, which pytest-xdist sends from the worker that ran it to the controller.
+_FIGURES: list[str] = []
+
+
+def pytest_runtest_logreport(report) -> None:
+    if report.when == "call":
+        _FIGURES.extend(text for key, text in report.user_properties if key == FIGURE)
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    if _FIGURES:
+        terminalreporter.section("frontend figures")
+        for text in _FIGURES:
+            terminalreporter.write_line(text)
+
+
 _HOLD = (
     "import sys, time\n"
     "from agent.runlock import lock_run_folder\n"

@@ -21,6 +21,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
+FIGURE = "frontend figure"
+"""The user_properties key of a figure a test measured (tests/frontend's `report_figure`),
+printed in pytest's closing summary by tests/conftest.py."""
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

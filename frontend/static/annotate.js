@@ -248,6 +248,7 @@ function pageState() {
     nextPairId: next?.pair_id ?? null,
     nextReady: Boolean(next && spare?.pair === next && spare.ready),
     pending: session.outbox?.size ?? 0,
+    sending: Boolean(session.outbox?.inFlight), // the oldest answer is on the wire now
     online: session.online,
   };
 }

@@ -14,7 +14,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.service_helpers import Service
+from tests.service_helpers import FIGURE, Service
 
 log = logging.getLogger("ubp2.tests.frontend")
 CHROMIUM = Path("/usr/bin/chromium")
@@ -118,25 +118,16 @@ def page(context):
     assert not errors, f"JavaScript errors on the page: {errors}"
 
 
-FIGURES: dict[str, str] = {}
-
-
 @pytest.fixture
-def report_figure():
-    """`report_figure(name, text)`: a measured figure, shown in pytest's closing summary."""
+def report_figure(request):
+    """`report_figure(name, text)`: a measured figure, shown in pytest's closing summary (by
+    tests/conftest.py, which gathers them from every worker)."""
 
     def report(name: str, text: str) -> None:
-        FIGURES[name] = text
+        request.node.user_properties.append((FIGURE, f"{name}: {text}"))
         log.info("%s: %s", name, text)
 
     return report
-
-
-def pytest_terminal_summary(terminalreporter) -> None:
-    if FIGURES:
-        terminalreporter.section("frontend figures")
-        for name, text in FIGURES.items():
-            terminalreporter.write_line(f"{name}: {text}")
 
 
 def screenshot(page, name: str) -> Path:

@@ -246,11 +246,19 @@ def test_reload_keeps_the_pair_and_the_unsent_answer(site, page):
         state = page.evaluate("window.ubp2.now()")
         notice = page.inner_text("body")[-300:]
         raise AssertionError(f"{len(tries)} tries; the page says {state}; {notice!r}") from exc
-    while len(tries) < 3:  # after the third failure the page waits 1 s before trying again
+    # After the third failure the page waits 1 s before trying again: undo lands in that wait
+    # (an answer on the wire is not taken back; the page says to try again in a moment).
+    while len(tries) < 3:
         page.wait_for_timeout(50)
+    page.wait_for_function("!window.ubp2.now().sending", timeout=10_000)
     page.keyboard.press("u")  # not sent yet: taken back from the queue
-    state = wait_pair(page)
-    assert (state["pairId"], state["pending"]) == (first["pairId"], 0)
+    page.wait_for_function(
+        "([first]) => { const s = window.ubp2.now();"
+        " return s.pairId === first && s.pending === 0 && s.playable; }",
+        arg=[first["pairId"]],
+        timeout=15_000,
+    )
+    assert len(tries) == 3  # taken back before the page tried again
     page.wait_for_timeout(150)
     page.keyboard.press("ArrowLeft")
     page.wait_for_function("window.ubp2.now().pending === 1")
