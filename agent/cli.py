@@ -67,6 +67,12 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--queries-per-round", type=int)
     parser.add_argument("--first-round-env-step", type=int)
     parser.add_argument("--round-every-env-steps", type=int)
+    parser.add_argument(
+        "--labels-after-switch",
+        type=int,
+        help="queries of the budget kept for rounds while π acts, after the planner stops "
+        "(default 0: the planner runs until the budget is spent)",
+    )
     ablations = parser.add_argument_group("ablations")
     ablations.add_argument("--no-reward-bonus", action="store_true")
     ablations.add_argument("--no-dynamics-bonus", action="store_true")
@@ -215,6 +221,7 @@ def _train_config(args: argparse.Namespace):
         "queries_per_round",
         "first_round_env_step",
         "round_every_env_steps",
+        "labels_after_switch",
         "refit_labels",  # this one and the next: `ubp2 agent` only
         "refit_after_s",
     ):

@@ -381,11 +381,17 @@ class Trainer:
         next round of queries. Returns whether queries were asked."""
         s, q = self.state, self.config.query
         asked = False
-        due = s.planning and s.next_round_env_step <= s.env_step < self.config.run.env_steps
+        # The planning phase asks all but `labels_after_switch` of the budget; the policy phase
+        # asks those (with none kept, no round comes due after the switch).
+        planning_share = self.budget.total - q.labels_after_switch
+        phase_left = planning_share - self.budget.asked if s.planning else self.budget.remaining
+        due = (s.planning or q.labels_after_switch > 0) and (
+            s.next_round_env_step <= s.env_step < self.config.run.env_steps
+        )
         if select and due:
             self._retire_stale()
-        if select and due and self.budget.remaining > 0:
-            count = self.budget.grant(q.queries_per_round)
+        if select and due and phase_left > 0:
+            count = self.budget.grant(min(q.queries_per_round, phase_left))
             if count and len(self.buffer.valid_starts(q.segment_length)) > 0:
                 with self._timed("select"):
                     pairs = self.agent.select_queries(self.buffer, count, s.next_query_id)
@@ -400,12 +406,23 @@ class Trainer:
         if select and due:
             s.next_round_env_step += q.round_every_env_steps
         self._learn_from(self.feedback.poll())
-        if s.planning and self.budget.spent:
+        if s.planning and self.budget.asked >= planning_share and not self.budget.outstanding:
             self._fit_pending()  # the frozen copy and the policy phase see every label
             s.planning = False
             s.switch_env_step = s.env_step
             self._freeze_reward()
-            log.info("preference budget spent at env step %d: acting with the policy", s.env_step)
+            if q.labels_after_switch:
+                s.next_round_env_step = s.env_step + q.round_every_env_steps
+                log.info(
+                    "planning share of the budget spent at env step %d: acting with the policy, "
+                    "%d queries left for it",
+                    s.env_step,
+                    self.budget.remaining,
+                )
+            else:
+                log.info(
+                    "preference budget spent at env step %d: acting with the policy", s.env_step
+                )
         return asked
 
     def _freeze_reward(self) -> None:
@@ -413,8 +430,12 @@ class Trainer:
             self.agent.freeze_reward()
 
     def _tell_budget(self) -> None:
-        total = self.budget.total
-        self.agent.set_budget_left(self.budget.remaining / total if total > 0 else 0.0)
+        """The planning phase's share of the budget not yet asked, as a fraction of that share
+        (the whole budget unless `labels_after_switch`): optimism and novelty fade with it and
+        are 0 once the planner stops."""
+        share = self.budget.total - self.config.query.labels_after_switch
+        left = max(0, share - self.budget.asked) if self.state.planning else 0
+        self.agent.set_budget_left(left / share if share > 0 else 0.0)
 
     def _learn_from(self, answers, final: bool = False) -> None:
         """Add the answers to the labels and re-fit the reward. In process a round's answers

@@ -86,12 +86,13 @@ def main() -> None:
     per_env_step = true / config.run.action_repeat
     starts = np.concatenate([first, second])
     segment_peak = np.array([per_env_step[s : s + agent.labels.length].max() for s in starts])
-    print("true reward/env step  steps  learned/step  labelled segments reaching it")
+    print("true reward/env step  steps  learned/step  member std  labelled segments reaching it")
     for low, high, mask in band_masks(per_env_step, args.bands):
         mean = f"{learned[:, mask].mean():12.3f}" if mask.any() else f"{'-':>12}"
+        std = f"{learned[:, mask].std(0).mean():10.3f}" if mask.any() else f"{'-':>10}"
         reaching = int((segment_peak >= low).sum())
         band = f"[{low:5.2f}, {high:5.2f}{']' if high == args.bands[-1] else ')'}"
-        print(f"{band:20s}  {mask.sum():5d}  {mean}  {reaching:8d}")
+        print(f"{band:20s}  {mask.sum():5d}  {mean}  {std}  {reaching:8d}")
 
 
 if __name__ == "__main__":

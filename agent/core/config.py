@@ -126,6 +126,13 @@ class QueryConfig:
     """Environment step of the first query round (after random exploration)."""
     round_every_env_steps: int = 5000
     """Environment steps between query rounds."""
+    labels_after_switch: int = 0
+    """Queries of the budget kept for the policy phase. The planning phase ends once the rest
+    are asked and answered; then π acts, and the rounds go on at the same cadence (the first
+    one `round_every_env_steps` after the switch) until the budget is spent, so the last labels
+    come from the states π reaches. Needs `reward_after_switch='follow'` (the live reward heads
+    are the ones that learn from them). 0 (the default): the planner runs until the budget is
+    spent and no query is asked after it."""
     stale_rounds: int = 2
     """A query a remote source (people) left unanswered while this many later rounds came due
     is withdrawn and its budget asked anew."""
@@ -343,6 +350,16 @@ class AgentConfig:
             )
         if self.query.budget < 0:
             raise ConfigError("budget must be >= 0")
+        if not 0 <= self.query.labels_after_switch <= self.query.budget:
+            raise ConfigError(
+                f"labels after the switch must be from 0 to the budget ({self.query.budget}), "
+                f"got {self.query.labels_after_switch}"
+            )
+        if self.query.labels_after_switch and self.optim.reward_after_switch != "follow":
+            raise ConfigError(
+                "labels after the switch train the live reward heads: they need "
+                f"--reward-after-switch follow, not {self.optim.reward_after_switch}"
+            )
         if self.query.refit_labels < 0 or not self.query.refit_after_s >= 0:
             raise ConfigError("refit labels and refit seconds must be >= 0")
         if min(self.optim.reward_epochs, self.baseline.reward_epochs) < 1:

@@ -105,6 +105,32 @@ def test_run_respects_the_budget_switches_to_the_policy_and_logs_everything(tmp_
     assert trainer.agent.tuner.budget_left == 0.0  # every query asked: optimism has faded out
 
 
+def test_labels_kept_for_after_the_switch_are_asked_while_the_policy_acts(tmp_path):
+    config = _short_config(env_steps=1000, budget=40, labels_after_switch=20)
+    trainer = Trainer(config, tmp_path, TeacherFeedback(make_teacher("oracle", seed=0)))
+    summary = trainer.run()
+    rows = _rows(tmp_path)
+    switch = summary["budget_switch_env_step"]
+    # the first round (20 queries, at env step 200) is the planning phase's share
+    assert switch is not None and 200 <= switch <= 300
+    assert all(int(r["labels_used"]) <= 20 for r in rows if r["phase"] == "plan")
+    assert summary["queries_asked"] == 40 and summary["labels_used"] == 40
+    # the other 20 come one round after the switch, from the buffer π has been adding to
+    after = [int(r["env_step"]) for r in rows if int(r["labels_used"]) > 20]
+    assert after and min(after) >= switch + 200
+    assert all(r["phase"] == "policy" for r in rows if int(r["labels_used"]) > 20)
+    assert trainer.agent.tuner.budget_left == 0.0  # optimism faded out at the switch
+    for bad, message in (
+        ({"query": replace(config.query, labels_after_switch=41)}, "from 0 to the budget"),
+        (
+            {"optim": replace(config.optim, reward_after_switch="frozen")},
+            "--reward-after-switch follow",
+        ),
+    ):
+        with pytest.raises(ConfigError, match=message):
+            replace(config, **bad).validate()
+
+
 def test_a_run_folder_in_use_by_another_process_is_refused_and_left_as_it_is(
     tmp_path, hold_run_folder
 ):
