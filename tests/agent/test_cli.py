@@ -276,8 +276,9 @@ def test_train_branches_from_a_kept_checkpoint_and_refuses_one_that_does_not_fit
     assert not (cut / "summary.json").exists()
 
     out = tmp_path / "mbp"
-    more = ["--size", "tiny", "--method", "mbp", "--env-steps", "900"]
-    assert main(["train", *common[:2], *more, "--branch-from", str(kept), "--out", str(out)]) == 0
+    # on 1 thread and without the progress bar, as the runs above
+    more = [*common[:2], *common[4:], "--size", "tiny", "--method", "mbp", "--env-steps", "800"]
+    assert main(["train", *more, "--branch-from", str(kept), "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["env_steps"] == 900
+    assert summary["env_steps"] == 800
     assert json.loads((out / "config.json").read_text())["method"] == "mbp"
