@@ -336,6 +336,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
             resume = branched = True
         try:
             trainer = Trainer(config, args.out, feedback, resume=resume, progress=show)
+        except ConfigError:
+            if branched:
+                unbranch(args.out)
+            raise
         except (RuntimeError, KeyError) as exc:
             if not branched:
                 raise

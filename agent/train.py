@@ -610,6 +610,15 @@ class Trainer:
         trainer = json.loads((folder / MARKER).read_text())
         self.state = LoopState(**trainer["state"])
         self.budget = PreferenceBudget(**trainer["budget"])
+        # A run resumed or branched with another --budget goes on under it, as under the other
+        # settings given now; one the checkpoint has already asked past cannot.
+        total = self.config.query.budget
+        if total < self.budget.asked:
+            raise ConfigError(
+                f"the checkpoint has asked {self.budget.asked} queries; a budget of {total} "
+                "is below that"
+            )
+        self.budget.total = total
         self.outstanding = {int(k): _pair_from_json(v) for k, v in trainer["outstanding"].items()}
         self._random.bit_generator.state = trainer["random"]
         if trainer["feedback"] is not None and hasattr(self.feedback, "load_state_dict"):

@@ -331,6 +331,22 @@ def test_kept_checkpoints_let_a_new_run_branch_with_other_settings(tmp_path):
     # the branch keeps its own checkpoints on the same schedule, none off it at the resume
     assert [k.name for k in sorted((out / "checkpoints").iterdir())] == ["env0000800"]
 
+    # with another --budget the branch goes on under it, the 30 the checkpoint asked counted:
+    # past its switch (at 400), 20 more kept for π are asked in the round at 600
+    more = tmp_path / "more"
+    branch(kept[0], more)
+    bigger = replace(config, query=replace(config.query, budget=50, labels_after_switch=20))
+    summary = Trainer(bigger, more, TeacherFeedback(make_teacher("oracle", 0)), resume=True).run()
+    assert summary["queries_asked"] == summary["labels_used"] == 50
+    switched = json.loads((source / "summary.json").read_text())["budget_switch_env_step"]
+    assert summary["budget_switch_env_step"] == switched  # the branch did not plan again
+    # and a budget below what the checkpoint has asked is refused
+    less = tmp_path / "less"
+    branch(kept[0], less)
+    smaller = replace(config, query=replace(config.query, budget=20))
+    with pytest.raises(ConfigError, match="has asked 30 queries; a budget of 20 is below"):
+        Trainer(smaller, less, TeacherFeedback(make_teacher("oracle", 0)), resume=True)
+
 
 def test_branch_refuses_what_is_not_a_checkpoint_or_an_occupied_folder(tmp_path):
     with pytest.raises(ConfigError, match="not a checkpoint folder"):
