@@ -383,7 +383,7 @@ class Trainer:
         asked = False
         # The planning phase asks all but `labels_after_switch` of the budget; the policy phase
         # asks those (with none kept, no round comes due after the switch).
-        planning_share = self.budget.total - q.labels_after_switch
+        planning_share = self._planning_share()
         phase_left = planning_share - self.budget.asked if s.planning else self.budget.remaining
         due = (s.planning or q.labels_after_switch > 0) and (
             s.next_round_env_step <= s.env_step < self.config.run.env_steps
@@ -406,7 +406,7 @@ class Trainer:
         if select and due:
             s.next_round_env_step += q.round_every_env_steps
         self._learn_from(self.feedback.poll())
-        if s.planning and self.budget.asked >= planning_share and not self.budget.outstanding:
+        if s.planning and self.budget.answered_up_to(planning_share):
             self._fit_pending()  # the frozen copy and the policy phase see every label
             s.planning = False
             s.switch_env_step = s.env_step
@@ -429,11 +429,15 @@ class Trainer:
         if hasattr(self.agent, "freeze_reward"):  # UBP2/MBP; the baselines' reward is on (s, a)
             self.agent.freeze_reward()
 
+    def _planning_share(self) -> int:
+        """The queries the planning phase asks: the budget less those kept for π."""
+        return self.budget.total - self.config.query.labels_after_switch
+
     def _tell_budget(self) -> None:
         """The planning phase's share of the budget not yet asked, as a fraction of that share
         (the whole budget unless `labels_after_switch`): optimism and novelty fade with it and
         are 0 once the planner stops."""
-        share = self.budget.total - self.config.query.labels_after_switch
+        share = self._planning_share()
         left = max(0, share - self.budget.asked) if self.state.planning else 0
         self.agent.set_budget_left(left / share if share > 0 else 0.0)
 

@@ -32,7 +32,11 @@ class PreferenceBudget:
     @property
     def spent(self) -> bool:
         """Every query of the budget was asked and answered."""
-        return self.asked >= self.total and self.outstanding == 0
+        return self.answered_up_to(self.total)
+
+    def answered_up_to(self, count: int) -> bool:
+        """`count` queries (or more) were asked, and every one asked was answered."""
+        return self.asked >= count and self.outstanding == 0
 
     def grant(self, wanted: int) -> int:
         """How many of `wanted` queries may be asked now."""
