@@ -94,6 +94,8 @@ class LoopState:
     pretrained: bool = False
     planning: bool = True
     switch_env_step: int | None = None
+    switch_buffer_size: int | None = None
+    """Transitions in the replay buffer at the switch: π's own start from there."""
     wall_s: float = 0.0
     round_first_query: list[int] = field(default_factory=list)
     """The first query id of each round asked (to retire pairs left unanswered too long)."""
@@ -392,9 +394,10 @@ class Trainer:
             self._retire_stale()
         if select and due and phase_left > 0:
             count = self.budget.grant(min(q.queries_per_round, phase_left))
+            since = self._query_pool_start()
             if count and len(self.buffer.valid_starts(q.segment_length)) > 0:
                 with self._timed("select"):
-                    pairs = self.agent.select_queries(self.buffer, count, s.next_query_id)
+                    pairs = self.agent.select_queries(self.buffer, count, s.next_query_id, since)
                 s.round_first_query.append(s.next_query_id)
                 s.next_query_id += len(pairs)
                 self.budget.record_asked(len(pairs))
@@ -410,6 +413,7 @@ class Trainer:
             self._fit_pending()  # the frozen copy and the policy phase see every label
             s.planning = False
             s.switch_env_step = s.env_step
+            s.switch_buffer_size = self.buffer.size
             self._freeze_reward()
             if q.labels_after_switch:
                 s.next_round_env_step = s.env_step + q.round_every_env_steps
@@ -428,6 +432,20 @@ class Trainer:
     def _freeze_reward(self) -> None:
         if hasattr(self.agent, "freeze_reward"):  # UBP2/MBP; the baselines' reward is on (s, a)
             self.agent.freeze_reward()
+
+    def _query_pool_start(self) -> int:
+        """The first buffer transition a round draws its pairs from: 0 while planning; after
+        the switch (labels kept for π) π's own transitions, so those labels rank the states π
+        reaches, which the planning phase's labels may never have (docs/benchmarks.md, Session
+        29). The whole buffer while π has fewer than two segments of its own."""
+        s, length = self.state, self.config.query.segment_length
+        if s.planning or s.switch_buffer_size is None:
+            return 0
+        return (
+            s.switch_buffer_size
+            if len(self.buffer.valid_starts(length, s.switch_buffer_size)) >= 2
+            else 0
+        )
 
     def _planning_share(self) -> int:
         """The queries the planning phase asks: the budget less those kept for π."""
@@ -629,6 +647,12 @@ class Trainer:
             self.feedback.load_state_dict(trainer["feedback"])
         self.agent.load_state_dict(torch.load(folder / "agent.pt", weights_only=False))
         self.buffer.load(folder / "buffer.npz")
+        if self.state.switch_env_step is not None and self.state.switch_buffer_size is None:
+            # A checkpoint from before the field: one transition per agent step, so the buffer
+            # held the switch's agent step's worth (its env step over the action repeat).
+            self.state.switch_buffer_size = min(
+                self.buffer.size, self.state.switch_env_step // self.config.run.action_repeat
+            )
         self._tell_budget()
         if not self.state.planning:  # a checkpoint past the switch from before the frozen copy
             self._freeze_reward()

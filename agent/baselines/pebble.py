@@ -198,14 +198,15 @@ class PEBBLEAgent:
 
     # --- queries ------------------------------------------------------------------------
     def select_queries(
-        self, buffer: ReplayBuffer, count: int, first_query_id: int
+        self, buffer: ReplayBuffer, count: int, first_query_id: int, since: int = 0
     ) -> list[QueryPair]:
-        """Global top `count` of `candidates_per_query` × `count` random buffer pairs by the
-        query method (uniform until the reward model has learned, as B-Pref's first round)."""
+        """Global top `count` of `candidates_per_query` × `count` random pairs of the buffer
+        (from transition `since` on) by the query method (uniform until the reward model has
+        learned, as B-Pref's first round)."""
         q = self.config.query
         method = q.method if self.reward_learned else "uniform"
         pairs = queries.propose_queries(
-            buffer, self._returns_of(buffer), method, count, q, first_query_id, self.rng
+            buffer, self._returns_of(buffer), method, count, q, first_query_id, self.rng, since
         )
         self.queries_asked += len(pairs)
         return pairs

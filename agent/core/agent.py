@@ -482,12 +482,13 @@ class UBP2Agent:
         return torch.cat(out, dim=1) if out else torch.zeros(self.config.model.reward_members, 0)
 
     def select_queries(
-        self, buffer: ReplayBuffer, count: int, first_query_id: int
+        self, buffer: ReplayBuffer, count: int, first_query_id: int, since: int = 0
     ) -> list[QueryPair]:
-        """Draw candidate pairs from the whole buffer and keep the global top `count`."""
+        """Draw candidate pairs from the buffer (from transition `since` on) and keep the
+        global top `count`."""
         q = self.config.query
         return queries.propose_queries(
-            buffer, self._returns_of(buffer), q.method, count, q, first_query_id, self.rng
+            buffer, self._returns_of(buffer), q.method, count, q, first_query_id, self.rng, since
         )
 
     def _returns_of(self, buffer: ReplayBuffer):

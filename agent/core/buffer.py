@@ -55,12 +55,12 @@ class ReplayBuffer:
         self.size += 1
         return i
 
-    def valid_starts(self, length: int) -> np.ndarray:
-        """Indices i where i .. i + length - 1 lie inside one episode."""
-        if self.size < length:
+    def valid_starts(self, length: int, since: int = 0) -> np.ndarray:
+        """Indices i ≥ `since` where i .. i + length - 1 lie inside one episode."""
+        if self.size - since < length:
             return np.zeros(0, np.int64)
         ep = self.episode[: self.size]
-        starts = np.arange(self.size - length + 1)
+        starts = np.arange(since, self.size - length + 1)
         return starts[ep[starts] == ep[starts + length - 1]]
 
     def sample_sequences(
@@ -85,12 +85,13 @@ class ReplayBuffer:
         return rng.choice(self.valid_starts(length), size=count)
 
     def sample_pairs(
-        self, count: int, length: int, rng: np.random.Generator
+        self, count: int, length: int, rng: np.random.Generator, since: int = 0
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Start indices of `count` random pairs of segments from the whole buffer, the two
-        segments of each pair different (a segment compared with itself tells nothing and
-        would show a person the same clip twice). Empty when fewer than two segments fit."""
-        valid = self.valid_starts(length)
+        """Start indices of `count` random pairs of segments from the buffer's transitions from
+        index `since` on (the whole buffer by default), the two segments of each pair different
+        (a segment compared with itself tells nothing and would show a person the same clip
+        twice). Empty when fewer than two segments fit."""
+        valid = self.valid_starts(length, since)
         if len(valid) < 2:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         starts = rng.choice(valid, size=2 * count)

@@ -129,8 +129,9 @@ class QueryConfig:
     labels_after_switch: int = 0
     """Queries of the budget kept for the policy phase. The planning phase ends once the rest
     are asked and answered; then π acts, and the rounds go on at the same cadence (the first
-    one `round_every_env_steps` after the switch) until the budget is spent, so the last labels
-    come from the states π reaches. Needs `reward_after_switch='follow'` (the live reward heads
+    one `round_every_env_steps` after the switch) until the budget is spent, each drawing its
+    candidate pairs from π's own transitions (those since the switch), so those labels rank
+    the states π reaches. Needs `reward_after_switch='follow'` (the live reward heads
     are the ones that learn from them). 0 (the default): the planner runs until the budget is
     spent and no query is asked after it."""
     stale_rounds: int = 2

@@ -102,12 +102,14 @@ def propose_queries(
     query: QueryConfig,
     first_query_id: int,
     rng: np.random.Generator,
+    since: int = 0,
 ) -> list[QueryPair]:
-    """Draw `candidates_per_query` × `count` pairs from the whole buffer and keep the global
-    top `count` by `method` (`select_queries`), as numbered `QueryPair`s."""
+    """Draw `candidates_per_query` × `count` pairs from the buffer (from transition `since`
+    on; the whole buffer by default) and keep the global top `count` by `method`
+    (`select_queries`), as numbered `QueryPair`s."""
     length = query.segment_length
     candidates = count * query.candidates_per_query
-    first, second = buffer.sample_pairs(candidates, length, rng)
+    first, second = buffer.sample_pairs(candidates, length, rng, since)
     if len(first) == 0:
         return []
     returns = returns_of(np.concatenate([first, second]), length)

@@ -91,3 +91,15 @@ def test_a_segment_is_never_paired_with_itself():
     }
     # one segment fits: no pair can be made
     assert len(buffer.sample_pairs(5, 13, np.random.default_rng(0))[0]) == 0
+
+
+def test_pairs_can_be_drawn_from_the_later_part_of_the_buffer_only():
+    buffer = ReplayBuffer(30, 2, 1, 1)
+    for step in range(30):  # three episodes of 10 steps
+        result = StepResult(np.zeros(2), False, 1, np.zeros(1), OracleFeedback(0.0, False))
+        buffer.add(np.zeros(2), np.zeros(1), result, step // 10, EpisodeContext(0))
+    assert buffer.valid_starts(5, since=12).tolist() == [12, 13, 14, 15, 20, 21, 22, 23, 24, 25]
+    first, second = buffer.sample_pairs(500, 5, np.random.default_rng(0), since=12)
+    drawn = set(first.tolist()) | set(second.tolist())
+    assert drawn == set(buffer.valid_starts(5, since=12).tolist())
+    assert len(buffer.valid_starts(5, since=27)) == 0  # nothing fits after 27

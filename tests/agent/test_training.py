@@ -119,6 +119,13 @@ def test_labels_kept_for_after_the_switch_are_asked_while_the_policy_acts(tmp_pa
     after = [int(r["env_step"]) for r in rows if int(r["labels_used"]) > 20]
     assert after and min(after) >= switch + 200
     assert all(r["phase"] == "policy" for r in rows if int(r["labels_used"]) > 20)
+    # and their pairs are drawn from π's own transitions, those after the switch
+    labels, since = trainer.agent.labels, trainer.state.switch_buffer_size
+    assert since == switch // config.run.action_repeat
+    late = [i for i, query in enumerate(labels.query_ids) if query >= 20]
+    assert len(late) == 20
+    assert all(min(labels.first[i], labels.second[i]) >= since for i in late)
+    assert any(min(labels.first[i], labels.second[i]) < since for i in range(len(labels)))
     assert trainer.agent.tuner.budget_left == 0.0  # optimism faded out at the switch
     for bad, message in (
         ({"query": replace(config.query, labels_after_switch=41)}, "from 0 to the budget"),
