@@ -126,6 +126,14 @@ def test_labels_kept_for_after_the_switch_are_asked_while_the_policy_acts(tmp_pa
     assert len(late) == 20
     assert all(min(labels.first[i], labels.second[i]) >= since for i in late)
     assert any(min(labels.first[i], labels.second[i]) < since for i in range(len(labels)))
+    # a checkpoint from before the field gets it back from the switch's env step
+    marker = tmp_path / "checkpoint" / "trainer.json"
+    saved = json.loads(marker.read_text())
+    del saved["state"]["switch_buffer_size"]
+    marker.write_text(json.dumps(saved))
+    resumed = Trainer(config, tmp_path, TeacherFeedback(make_teacher("oracle", seed=0)), True)
+    assert resumed.state.switch_buffer_size == since
+    resumed.close()
     assert trainer.agent.tuner.budget_left == 0.0  # optimism faded out at the switch
     for bad, message in (
         ({"query": replace(config.query, labels_after_switch=41)}, "from 0 to the budget"),
