@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.branch_compare import band_masks
 
 
-def load(run: Path, folder: Path, config: AgentConfig):
+def load(folder: Path, config: AgentConfig):
     with np.load(folder / "buffer.npz") as stored:
         capacity, obs_dim = stored["obs"].shape
         action_dim, snapshot_dim = stored["actions"].shape[1], stored["snapshots"].shape[1]
@@ -102,7 +102,7 @@ def main() -> None:
     base = replace(base, model=replace(base.model, bf16=False))
     penalties = args.penalties or [base.optim.reward_logit_penalty]
     repeat = base.run.action_repeat
-    reference, buffer = load(args.run, folder, base)
+    reference, buffer = load(folder, base)
     n, length = buffer.size, reference.labels.length
     true = buffer.oracle_segment_returns(np.arange(n), 1)
     per_env_step = true / repeat
@@ -134,7 +134,7 @@ def main() -> None:
                     base.optim, reward_logit_penalty=penalty, reward_trains_encoder=False
                 ),
             )
-            agent, _ = load(args.run, folder, config)
+            agent, _ = load(folder, config)
             agent.model._reward.load_state_dict(fresh_heads)
             rng = np.random.default_rng(args.seed + 1)
             for pair, answer in oracle_pairs(
