@@ -33,6 +33,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.branch_compare import band_masks
 
 
+def load_checkpoint(folder: Path, config: AgentConfig):
+    """The agent (built for `config`, with the checkpoint's weights) and replay buffer of a
+    checkpoint folder."""
+    with np.load(folder / "buffer.npz") as stored:
+        capacity, obs_dim = stored["obs"].shape
+        action_dim, snapshot_dim = stored["actions"].shape[1], stored["snapshots"].shape[1]
+    buffer = ReplayBuffer(capacity, obs_dim, action_dim, snapshot_dim)
+    buffer.load(folder / "buffer.npz")
+    agent = build_agent(obs_dim, action_dim, config)
+    agent.load_state_dict(torch.load(folder / "agent.pt", weights_only=False))
+    return agent, buffer
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("run", type=Path, help="a run folder (any method)")
@@ -48,14 +61,9 @@ def main() -> None:
     torch.set_num_threads(1)
     folder = args.checkpoint or args.run / "checkpoint"
     config = AgentConfig.from_dict(json.loads((args.run / "config.json").read_text()))
+    agent, buffer = load_checkpoint(folder, config)
     with np.load(folder / "buffer.npz") as stored:
-        capacity, obs_dim = stored["obs"].shape
-        action_dim, snapshot_dim = stored["actions"].shape[1], stored["snapshots"].shape[1]
         succeeded = stored["oracle_success"]
-    buffer = ReplayBuffer(capacity, obs_dim, action_dim, snapshot_dim)
-    buffer.load(folder / "buffer.npz")
-    agent = build_agent(obs_dim, action_dim, config)
-    agent.load_state_dict(torch.load(folder / "agent.pt", weights_only=False))
     n = buffer.size
     obs, actions = torch.as_tensor(buffer.obs[:n]), torch.as_tensor(buffer.actions[:n])
     with torch.no_grad():

@@ -36,17 +36,7 @@ from agent.train import build_agent
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.branch_compare import band_masks
-
-
-def load(folder: Path, config: AgentConfig):
-    with np.load(folder / "buffer.npz") as stored:
-        capacity, obs_dim = stored["obs"].shape
-        action_dim, snapshot_dim = stored["actions"].shape[1], stored["snapshots"].shape[1]
-    buffer = ReplayBuffer(capacity, obs_dim, action_dim, snapshot_dim)
-    buffer.load(folder / "buffer.npz")
-    agent = build_agent(obs_dim, action_dim, config)
-    agent.load_state_dict(torch.load(folder / "agent.pt", weights_only=False))
-    return agent, buffer
+from benchmarks.reward_by_episode import load_checkpoint
 
 
 def oracle_pairs(buffer: ReplayBuffer, length: int, count: int, first_index: int, rng):
@@ -102,7 +92,8 @@ def main() -> None:
     base = replace(base, model=replace(base.model, bf16=False))
     penalties = args.penalties or [base.optim.reward_logit_penalty]
     repeat = base.run.action_repeat
-    reference, buffer = load(folder, base)
+    reference, buffer = load_checkpoint(folder, base)
+    weights = torch.load(folder / "agent.pt", weights_only=False)
     n, length = buffer.size, reference.labels.length
     true = buffer.oracle_segment_returns(np.arange(n), 1)
     per_env_step = true / repeat
@@ -124,7 +115,8 @@ def main() -> None:
         print(f"{name:28s}  {cells}  {acc:.3f}", flush=True)
 
     report("checkpoint's own heads", reference)
-    fresh_heads = build_agent(buffer.obs.shape[1], buffer.actions.shape[1], base)
+    obs_dim, action_dim = buffer.obs.shape[1], buffer.actions.shape[1]
+    fresh_heads = build_agent(obs_dim, action_dim, base)
     fresh_heads = fresh_heads.model._reward.state_dict()
     for extra in args.extra:
         for penalty in penalties:
@@ -134,7 +126,8 @@ def main() -> None:
                     base.optim, reward_logit_penalty=penalty, reward_trains_encoder=False
                 ),
             )
-            agent, _ = load(folder, config)
+            agent = build_agent(obs_dim, action_dim, config)  # buffer and weights read once
+            agent.load_state_dict(weights)
             agent.model._reward.load_state_dict(fresh_heads)
             rng = np.random.default_rng(args.seed + 1)
             for pair, answer in oracle_pairs(
