@@ -276,21 +276,30 @@ def _train_config(args: argparse.Namespace):
     return config.validate()
 
 
-def _keep_precision(config, args: argparse.Namespace, folder: Path):
-    """A resumed run keeps the precision it started in (its config.json) unless `--bf16` or
-    `--no-bf16` says otherwise: the default follows the CPU, and a resume on another kind of
-    CPU would otherwise change it mid-run."""
+def _keep_precision(config, args: argparse.Namespace, path: Path | None, doing: str = "resuming"):
+    """A resumed run keeps the precision it started in (`path`, its config.json) unless `--bf16`
+    or `--no-bf16` says otherwise: the default follows the CPU, and a resume on another kind of
+    CPU would otherwise change it mid-run. A branch keeps its source run's precision the same
+    way, so that it differs from its source only in the settings given."""
     from dataclasses import replace
 
-    path = folder / "config.json"
-    if args.bf16 is not None or not path.exists():
+    if args.bf16 is not None or path is None or not path.exists():
         return config
     recorded = json.loads(path.read_text()).get("model", {}).get("bf16")
     if recorded is None or recorded == config.model.bf16:
         return config
     precision = "bf16" if recorded else "fp32"
-    logging.getLogger(__name__).info("resuming in %s, as the run started", precision)
+    logging.getLogger(__name__).info("%s in %s, as the run started", doing, precision)
     return replace(config, model=replace(config.model, bf16=recorded))
+
+
+def _source_config(checkpoint: Path) -> Path | None:
+    """The config.json of the run a checkpoint folder belongs to: a run's `checkpoint/` lies in
+    the run folder, a kept `checkpoints/env<step>/` one level further down."""
+    for folder in (checkpoint, checkpoint.parent, checkpoint.parent.parent):
+        if (folder / "config.json").exists():
+            return folder / "config.json"
+    return None
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -330,8 +339,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         resume, branched = args.resume, False
         continuing = resume and has_checkpoint(args.out)
         if continuing:
-            config = _keep_precision(config, args, args.out)
+            config = _keep_precision(config, args, args.out / "config.json")
         if args.branch_from is not None and not continuing:
+            source = _source_config(args.branch_from)
+            config = _keep_precision(config, args, source, doing="branching")
             step = branch(args.branch_from, args.out)
             resume = branched = True
         try:
@@ -591,7 +602,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     r = config.run
     resume = not args.fresh and has_checkpoint(args.out)
     if resume:
-        config = _keep_precision(config, args, args.out)
+        config = _keep_precision(config, args, args.out / "config.json")
     # A resumed run keeps its experiment; a new one gets a new experiment (pair keys are
     # query ids, which start again at 0), unless named explicitly.
     marker = args.out / "experiment.json"

@@ -224,7 +224,8 @@ def test_bf16_is_the_default_only_where_the_cpu_multiplies_it_natively(monkeypat
 
     def resumed(folder, *flags):
         args = build_parser().parse_args(["train", "--resume", "--out", str(folder), *flags])
-        return _keep_precision(_train_config(args), args, folder).model.bf16
+        config = _train_config(args)
+        return _keep_precision(config, args, folder / "config.json").model.bf16
 
     (tmp_path / "config.json").write_text(json.dumps({"model": {"bf16": True}}))
     assert resumed(tmp_path) and not resumed(tmp_path, "--no-bf16")
@@ -275,10 +276,16 @@ def test_train_branches_from_a_kept_checkpoint_and_refuses_one_that_does_not_fit
     assert "already holds a run" in capsys.readouterr().err
     assert not (cut / "summary.json").exists()
 
+    # The branch keeps the precision its source ran in (as a resume does), not this CPU's
+    # default: here the source says the other one.
+    settings = json.loads((source / "config.json").read_text())
+    settings["model"]["bf16"] = flipped = not settings["model"]["bf16"]
+    (source / "config.json").write_text(json.dumps(settings))
     out = tmp_path / "mbp"
     # on 1 thread and without the progress bar, as the runs above
     more = [*common[:2], *common[4:], "--size", "tiny", "--method", "mbp", "--env-steps", "800"]
     assert main(["train", *more, "--branch-from", str(kept), "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["env_steps"] == 800
-    assert json.loads((out / "config.json").read_text())["method"] == "mbp"
+    branched = json.loads((out / "config.json").read_text())
+    assert branched["method"] == "mbp" and branched["model"]["bf16"] is flipped
