@@ -11,6 +11,11 @@ folder locked. No torch here: the grid asks `in_use` before it starts a run.
 would find the folder locked; `lock_run_folder` therefore tries for `WAIT_S` before it gives up.
 A trainer holds the lock for the hours its run takes, so the wait costs a refused second
 trainer a second and nothing else.
+
+The lock lives in the folder, so a folder removed while its run goes on (`rm -r`, a cleanup
+script) takes the lock with it, and a second run could start there and share it with the
+first. `check_held` catches that: the trainer calls it before each write, and it raises
+`RunFolderGoneError` once the folder's `run.lock` is no longer the file the trainer locked.
 """
 
 from __future__ import annotations
@@ -30,6 +35,10 @@ WAIT_S = 1.0
 
 class RunFolderInUseError(ConfigError):
     """Another process is writing this run folder."""
+
+
+class RunFolderGoneError(ConfigError):
+    """The run folder was removed or replaced while its run was writing it."""
 
 
 def lock_run_folder(folder: Path) -> IO[str]:
@@ -73,3 +82,20 @@ def in_use(folder: Path) -> bool:
         except BlockingIOError:
             return True
     return False  # closing the file released the lock just taken
+
+
+def check_held(handle: IO[str], folder: Path) -> None:
+    """Raise RunFolderGoneError unless `folder`'s lock file is still the one `handle` (from
+    `lock_run_folder`) holds."""
+    path = Path(folder) / LOCK_NAME
+    try:
+        found = path.stat()
+    except FileNotFoundError:
+        found = None
+    held = os.fstat(handle.fileno())
+    if found is None or (found.st_dev, found.st_ino) != (held.st_dev, held.st_ino):
+        raise RunFolderGoneError(
+            f"{folder} was removed or replaced while this run was writing it, so another run "
+            "may be writing there now; this run stops and writes nothing more (resume it from "
+            "a copy of its folder, or start it again)"
+        )

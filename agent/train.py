@@ -45,7 +45,7 @@ from agent.runfolder import (
     STAGED,
     checkpoint_folder,
 )
-from agent.runlock import LOCK_NAME, lock_run_folder
+from agent.runlock import LOCK_NAME, check_held, lock_run_folder
 from agent.stopping import Stopped, deferred_stop, stop_requested
 
 log = logging.getLogger(__name__)
@@ -312,6 +312,7 @@ class Trainer:
             self._learn_from(self.feedback.finish(), final=True)
             with self._timed("checkpoint"):
                 self._save_checkpoint()
+        self._check_folder()
         summary = self._summary(time.perf_counter() - started)
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary
@@ -570,7 +571,13 @@ class Trainer:
             self._spent[part] += time.perf_counter() - start
 
     # --- files --------------------------------------------------------------------------
+    def _check_folder(self) -> None:
+        """Before each write: the folder is still the one this trainer locked (`runlock`)."""
+        if self._lock is not None:
+            check_held(self._lock, self.out)
+
     def _write_row(self, row: dict) -> None:
+        self._check_folder()
         with (self.out / "metrics.csv").open("a", newline="") as f:
             csv.DictWriter(f, METRIC_FIELDS, extrasaction="ignore").writerow(row)
 
@@ -597,6 +604,7 @@ class Trainer:
         }
 
     def _save_checkpoint(self) -> None:
+        self._check_folder()
         tmp = self.out / STAGED
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()

@@ -21,7 +21,13 @@ from agent.feedback import TeacherFeedback
 from agent.machine import cpu_name
 from agent.preferences import Answer, Choice
 from agent.runfolder import has_checkpoint
-from agent.runlock import LOCK_NAME, RunFolderInUseError, in_use, lock_run_folder
+from agent.runlock import (
+    LOCK_NAME,
+    RunFolderGoneError,
+    RunFolderInUseError,
+    in_use,
+    lock_run_folder,
+)
 from agent.stopping import Stopped
 from agent.teachers import make_teacher
 from agent.train import METRIC_FIELDS, Trainer, branch
@@ -167,6 +173,27 @@ def test_a_run_folder_in_use_by_another_process_is_refused_and_left_as_it_is(
     trainer.run()
     Trainer(_short_config(env_steps=400), tmp_path, feedback, resume=True).run()  # freed at the end
     assert int(_rows(tmp_path)[-1]["env_step"]) == 400
+
+
+def test_a_run_whose_folder_is_removed_stops_and_writes_nothing_into_the_new_one(tmp_path):
+    # A folder removed under a running trainer takes its lock along; a second run may start
+    # there. The first one stops at its next write instead of writing into the second's folder.
+    out = tmp_path / "run"
+    second: list = []
+
+    def remove_and_start_another(row: dict) -> None:
+        if not second:
+            shutil.rmtree(out)
+            second.append(lock_run_folder(out))  # the second run takes the folder
+
+    feedback = TeacherFeedback(make_teacher("oracle", seed=0))
+    trainer = Trainer(_short_config(), out, feedback, progress=remove_and_start_another)
+    with pytest.raises(RunFolderGoneError, match="removed or replaced while this run"):
+        trainer.run()
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME]  # nothing of the first run's
+    assert in_use(out)  # the second run's lock, untouched
+    second[0].close()
+    assert not in_use(out)  # and the first run's was released when it stopped
 
 
 def test_a_look_at_a_run_folder_does_not_turn_away_the_run_starting_there(tmp_path):
