@@ -276,7 +276,9 @@ def _train_config(args: argparse.Namespace):
     return config.validate()
 
 
-def _keep_precision(config, args: argparse.Namespace, path: Path | None, doing: str = "resuming"):
+def _keep_precision(
+    config, args: argparse.Namespace, path: Path | None, said: str = "resuming in %s, as it started"
+):
     """A resumed run keeps the precision it started in (`path`, its config.json) unless `--bf16`
     or `--no-bf16` says otherwise: the default follows the CPU, and a resume on another kind of
     CPU would otherwise change it mid-run. A branch keeps its source run's precision the same
@@ -289,7 +291,7 @@ def _keep_precision(config, args: argparse.Namespace, path: Path | None, doing: 
     if recorded is None or recorded == config.model.bf16:
         return config
     precision = "bf16" if recorded else "fp32"
-    logging.getLogger(__name__).info("%s in %s, as the run started", doing, precision)
+    logging.getLogger(__name__).info(said, precision)
     return replace(config, model=replace(config.model, bf16=recorded))
 
 
@@ -342,7 +344,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             config = _keep_precision(config, args, args.out / "config.json")
         if args.branch_from is not None and not continuing:
             source = _source_config(args.branch_from)
-            config = _keep_precision(config, args, source, doing="branching")
+            config = _keep_precision(config, args, source, "branching in %s, as its source ran")
             step = branch(args.branch_from, args.out)
             resume = branched = True
         try:
