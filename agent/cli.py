@@ -296,9 +296,10 @@ def _keep_precision(
 
 
 def _source_config(checkpoint: Path) -> Path | None:
-    """The config.json of the run a checkpoint folder belongs to: a run's `checkpoint/` lies in
-    the run folder, a kept `checkpoints/env<step>/` one level further down."""
-    for folder in (checkpoint, checkpoint.parent, checkpoint.parent.parent):
+    """The config.json of the run a checkpoint folder belongs to (a checkpoint holds none): a
+    run's `checkpoint/` lies in the run folder, a kept `checkpoints/env<step>/` one level
+    further down."""
+    for folder in (checkpoint.parent, checkpoint.parent.parent):
         if (folder / "config.json").exists():
             return folder / "config.json"
     return None
