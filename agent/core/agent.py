@@ -121,6 +121,7 @@ def joint_loss(
     reward_model: WorldModel | None = None,
     novelty_weight: torch.Tensor | None = None,
     true_reward: torch.Tensor | None = None,
+    novelty_only: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """The world model's joint loss on sequences obs (H+1, B, D), actions (H, B, A): latent
     consistency of every dynamics member, TD of every Q member on the ensemble-mean predicted
@@ -129,7 +130,8 @@ def joint_loss(
     when given. `reward_model` (encoder and reward heads frozen at the budget switch), when
     given, gives the TD target's reward from the observations instead of the live model.
     `novelty_weight` (a 0-dim tensor, so a compiled graph takes every value), when given, adds
-    that times each step's state novelty to the TD target's reward (`state_novelty`).
+    that times each step's state novelty to the TD target's reward (`state_novelty`);
+    `novelty_only` makes that the whole reward (pre-training, before any label).
     `true_reward` (H, B), when given, is the TD target's reward instead of any model's (the
     oracle-reward diagnostic). Returns the total, its parts (3,), the rolled-out latents
     (H+1, B, L) and the pairs' member returns, both detached. A pure function of tensors, so
@@ -158,6 +160,8 @@ def joint_loss(
             member_rewards = reward_model.reward(frozen_z, flat_a)
         member_rewards = member_rewards.float()
         reward = member_rewards.mean(0) if true_reward is None else true_reward.reshape(-1)
+        if novelty_only:
+            reward = torch.zeros_like(reward)
         if novelty_weight is not None:
             reward = reward + novelty_weight * state_novelty(obs[1:], o.novelty_k)
         flat_next = next_z.reshape(-1, next_z.shape[-1])
@@ -286,11 +290,23 @@ class UBP2Agent:
         self.tuner.set_budget_left(fraction)
         self.last_betas = self.tuner.betas()
 
+    @property
+    def pretraining(self) -> bool:
+        """Whether the novelty term is the TD target's only reward now: with
+        `novelty_schedule='pretrain'`, until the first label arrives (a resumed run with labels
+        is past it)."""
+        o = self.config.optim
+        return o.novelty_schedule == "pretrain" and o.novelty_coef > 0 and len(self.labels) == 0
+
     def _novelty_weight(self) -> torch.Tensor | None:
-        """β_n × the budget left (the tuner's, which the trainer sets), as a tensor; None (no
-        novelty computed) when the term is off."""
-        coef = self.config.optim.novelty_coef
-        return torch.tensor(coef * self.tuner.budget_left) if coef > 0 else None
+        """The novelty term's weight as a tensor, None (no novelty computed) when it is off:
+        β_n × the budget left (the tuner's, which the trainer sets), or with
+        `novelty_schedule='pretrain'` β_n while pre-training and off from the first label."""
+        o = self.config.optim
+        if o.novelty_coef <= 0 or (o.novelty_schedule == "pretrain" and not self.pretraining):
+            return None
+        scale = 1.0 if o.novelty_schedule == "pretrain" else self.tuner.budget_left
+        return torch.tensor(o.novelty_coef * scale)
 
     def freeze_reward(self) -> None:
         """The trainer's news that the budget is spent (also after resuming past it): with
@@ -379,6 +395,7 @@ class UBP2Agent:
                 reward_model=self.frozen_reward,
                 novelty_weight=self._novelty_weight(),
                 true_reward=true_reward,
+                novelty_only=self.pretraining,
             )
         self.optim.zero_grad(set_to_none=True)
         total.backward()

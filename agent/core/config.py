@@ -30,6 +30,7 @@ QueryMethod = Literal["optimistic", "uniform", "disagreement", "entropy"]
 QUERY_METHODS: tuple[str, ...] = ("optimistic", "uniform", "disagreement", "entropy")
 VALUE_TARGETS: tuple[str, ...] = ("shared", "per_member")
 REWARD_AFTER_SWITCH: tuple[str, ...] = ("follow", "frozen", "oracle")
+NOVELTY_SCHEDULES: tuple[str, ...] = ("budget", "pretrain")
 
 
 @dataclass(frozen=True)
@@ -217,6 +218,12 @@ class OptimConfig:
     against the plateau the buffer sits on in door-close seed 1 (docs/benchmarks.md)."""
     novelty_k: int = 5
     """k of the novelty term's k-NN estimate (PEBBLE's value)."""
+    novelty_schedule: Literal["budget", "pretrain"] = "budget"
+    """When the novelty term acts. 'budget': as above, β_n × the budget not yet asked, while
+    planning. 'pretrain': PEBBLE's unsupervised pre-training, for UBP2: until the first labels
+    arrive, the TD target's reward is β_n × the novelty alone (the reward heads, with no label
+    yet, are left out of it), so the value and the planner's terminal score seek rarely
+    visited states; from the first labels on, no novelty."""
     compile: bool = True
     """torch.compile the joint and policy losses of the update, forward and backward (1.15-1.4x
     faster on CPU, benchmarks/plan_speed.py; about a minute of compiling at the first updates)."""
@@ -342,6 +349,8 @@ class AgentConfig:
             raise ConfigError("the novelty coefficient must be >= 0")
         if self.optim.novelty_k < 1:
             raise ConfigError("the novelty term's k must be >= 1")
+        if self.optim.novelty_schedule not in NOVELTY_SCHEDULES:
+            raise unknown_choice("novelty schedule", self.optim.novelty_schedule, NOVELTY_SCHEDULES)
         if self.optim.policy_target_entropy is not None and not (
             self.optim.entropy_coef > 0 and self.optim.policy_alpha_lr > 0
         ):
@@ -403,6 +412,11 @@ NOVELTY_COEF = 0.1
 """β_n of the `ubp2-novelty` preset: the value tried on door-close seed 1 (docs/benchmarks.md,
 Session 22)."""
 
+PRETRAIN_NOVELTY_COEF = 1.0
+"""β_n of the `ubp2-pretrain` preset: the novelty is the TD target's only reward until the first
+labels, so its weight sets only the value's scale; 1 puts a step's novelty (about 1 on average)
+in the range of the learned reward that follows (tanh members)."""
+
 METHOD_PRESETS: dict[str, str] = {
     "ubp2": "UBP2: optimistic planning with auto-tuned bonuses and optimistic queries",
     "mbp": "MBP: the same agent with every β = 0 and disagreement queries",
@@ -419,6 +433,9 @@ METHOD_PRESETS: dict[str, str] = {
     "half-budget": "UBP2 with half the preference budget (and half the queries per round)",
     "ubp2-novelty": "UBP2 plus a k-NN state-novelty reward in the value target while planning "
     "(β_n = 0.1, faded with the budget; an experiment, docs/benchmarks.md Session 22)",
+    "ubp2-pretrain": "UBP2 after PEBBLE's unsupervised pre-training: 1,000 random env steps, "
+    "then planning on a k-NN state-novelty value alone until the first query round at 10,000 "
+    "(an experiment, docs/benchmarks.md Session 31)",
     **BASELINE_PRESETS,
 }
 
@@ -455,6 +472,10 @@ def apply_method(
         )
     elif method == "ubp2-novelty":
         optim = replace(optim, novelty_coef=NOVELTY_COEF)
+    elif method == "ubp2-pretrain":
+        optim = replace(optim, novelty_coef=PRETRAIN_NOVELTY_COEF, novelty_schedule="pretrain")
+        config = _pretraining_schedule(config, given)
+        query = config.query
     elif method in BASELINE_PRESETS:
         config = _baseline_schedule(config, given)
         query = replace(config.query, method="disagreement")
@@ -466,17 +487,35 @@ def apply_method(
 def _baseline_schedule(config: AgentConfig, given: frozenset[str]) -> AgentConfig:
     """B-Pref's schedule for the model-free baselines: action repeat 1, segments of 50 steps,
     1,000 random steps, k-NN pre-training until the first query round at 10,000 (the toy task:
-    100 random steps, first round at 500 as before), no seed pre-training pass.
-
-    Only settings still at the task's default and not in `given` change, so a value given on
-    the command line (which sets them before the method) is kept.
-    """
-    base = task_defaults(config.run.task)
+    100 random steps, first round at 500 as before), no seed pre-training pass."""
     if config.run.task == "toy-reach":
         run_values, query_values = {"seed_env_steps": 100}, {}
     else:
         run_values = {"action_repeat": 1, "seed_env_steps": 1000}
         query_values = {"segment_length": 50, "first_round_env_step": 10_000}
+    config = _schedule(config, given, run_values, query_values)
+    return replace(config, run=replace(config.run, seed_pretraining=False))
+
+
+def _pretraining_schedule(config: AgentConfig, given: frozenset[str]) -> AgentConfig:
+    """PEBBLE's pre-training window for UBP2 (`ubp2-pretrain`): 1,000 random env steps and the
+    first query round at 10,000 (the toy task: 100 random steps, first round at 500 as before);
+    UBP2's action repeat, segments and seed pre-training pass stay."""
+    if config.run.task == "toy-reach":
+        return _schedule(config, given, {"seed_env_steps": 100}, {})
+    return _schedule(config, given, {"seed_env_steps": 1000}, {"first_round_env_step": 10_000})
+
+
+def _schedule(
+    config: AgentConfig,
+    given: frozenset[str],
+    run_values: dict[str, Any],
+    query_values: dict[str, Any],
+) -> AgentConfig:
+    """`config` with the run and query settings `run_values`, `query_values`, each only where
+    it is still at the task's default and not in `given`, so that a value given on the command
+    line (which sets them before the method) is kept."""
+    base = task_defaults(config.run.task)
 
     def unchanged(section: Any, default: Any, values: dict[str, Any]) -> dict[str, Any]:
         return {
@@ -485,11 +524,7 @@ def _baseline_schedule(config: AgentConfig, given: frozenset[str]) -> AgentConfi
             if k not in given and getattr(section, k) == getattr(default, k)
         }
 
-    run = replace(
-        config.run,
-        seed_pretraining=False,
-        **unchanged(config.run, base.run, run_values),
-    )
+    run = replace(config.run, **unchanged(config.run, base.run, run_values))
     query = replace(config.query, **unchanged(config.query, base.query, query_values))
     return replace(config, run=run, query=query)
 

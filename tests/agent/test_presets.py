@@ -36,6 +36,15 @@ def _diff(a: AgentConfig, b: AgentConfig) -> dict:
         ("horizon-5", {"planner.horizon": 5}),
         ("half-budget", {"query.budget": 250, "query.queries_per_round": 25}),
         ("ubp2-novelty", {"optim.novelty_coef": 0.1}),
+        (
+            "ubp2-pretrain",
+            {
+                "optim.novelty_coef": 1.0,
+                "optim.novelty_schedule": "pretrain",
+                "run.seed_env_steps": 1000,
+                "query.first_round_env_step": 10_000,
+            },
+        ),
     ],
 )
 def test_ablation_presets_change_only_their_setting(method, expected):

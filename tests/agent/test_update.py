@@ -316,3 +316,37 @@ def test_the_novelty_term_enters_the_td_reward_with_its_weight_and_fades_with_th
     agent.set_budget_left(0.0)
     assert agent._novelty_weight().item() == 0.0
     agent.update(buffer)  # the update runs with the term on
+
+
+def test_pretraining_learns_the_value_from_the_novelty_alone_until_the_first_label():
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    labels = agent.labels
+    o = replace(agent.config.optim, novelty_coef=1.0, novelty_schedule="pretrain")
+    agent.config = replace(agent.config, optim=o)
+    obs, actions = (
+        torch.as_tensor(x) for x in buffer.sample_sequences(16, 3, np.random.default_rng(1))
+    )
+
+    def value_loss(model, novelty_only):
+        torch.manual_seed(0)
+        args = (model, obs, actions, torch.tensor([0, 2]), o, 3)
+        weight = torch.tensor(1.0)
+        return agent_module.joint_loss(
+            *args, novelty_weight=weight, novelty_only=novelty_only
+        )[1][1].item()
+
+    other_heads = copy.deepcopy(agent.model)
+    with torch.no_grad():
+        for name, p in other_heads.named_parameters():
+            if "reward" in name:
+                p.add_(torch.randn_like(p))
+    # without the reward heads in the target, changing them changes nothing; with them it does
+    assert value_loss(agent.model, True) == pytest.approx(value_loss(other_heads, True))
+    assert value_loss(agent.model, False) != pytest.approx(value_loss(other_heads, False))
+    # β_n, not faded, while no label is in; off (and no novelty computed) from the first one
+    agent.labels = type(labels)(agent.config.model.reward_members, 1)
+    agent.set_budget_left(0.5)
+    assert agent.pretraining and agent._novelty_weight().item() == pytest.approx(1.0)
+    agent.update(buffer)
+    agent.labels = labels
+    assert not agent.pretraining and agent._novelty_weight() is None
