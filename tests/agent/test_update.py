@@ -330,10 +330,8 @@ def test_pretraining_learns_the_value_from_the_novelty_alone_until_the_first_lab
     def value_loss(model, novelty_only):
         torch.manual_seed(0)
         args = (model, obs, actions, torch.tensor([0, 2]), o, 3)
-        weight = torch.tensor(1.0)
-        return agent_module.joint_loss(
-            *args, novelty_weight=weight, novelty_only=novelty_only
-        )[1][1].item()
+        kwargs = {"novelty_weight": torch.tensor(1.0), "novelty_only": novelty_only}
+        return agent_module.joint_loss(*args, **kwargs)[1][1].item()
 
     other_heads = copy.deepcopy(agent.model)
     with torch.no_grad():
