@@ -246,13 +246,22 @@ def run_local(
 
 
 def _ray_train(args: list[str], out: str) -> dict[str, bytes | int]:
-    """Body of the Ray task: train into `out` on the worker, send the result files back."""
+    """Body of the Ray task: train into `out` on the worker, send the result files back.
+
+    A folder another process is writing on the worker (a second grid over the same worker
+    results) is left to it, as `run_local` leaves it: nothing is trained and no file comes
+    back (`in_use`), so that process's unfinished files never land in the driver's results.
+    """
     folder = Path(out)
+    if in_use(folder):
+        return {"returncode": 0, "in_use": 1}
     folder.mkdir(parents=True, exist_ok=True)
     with (folder / "train.log").open("a") as logfile:
         code = subprocess.call(
             [sys.executable, "-m", "agent.cli", *args], stdout=logfile, stderr=subprocess.STDOUT
         )
+    if code != 0 and in_use(folder):  # another process took the folder first
+        return {"returncode": code, "in_use": 1}
     files: dict[str, bytes | int] = {"returncode": code}
     for name in OUTPUTS:
         if (folder / name).exists():
@@ -272,7 +281,9 @@ def run_ray(
 
     Each task trains into `worker_results/TASK/LABEL/seedS` on its node (default: the same
     path as here, right for a shared filesystem, where resume also works across nodes) and
-    returns metrics.csv, config.json and summary.json, which are written under `results`.
+    returns metrics.csv, config.json and summary.json, which are written under `results`. A
+    run another process is writing on its node is skipped (reported, and not in the returned
+    statuses), as `run_local` skips one here.
     """
     try:
         import ray
@@ -295,6 +306,9 @@ def run_ray(
         ready, waiting = ray.wait(waiting, num_returns=1)
         job = futures[ready[0]]
         files = ray.get(ready[0])
+        if files.get("in_use"):
+            report("running in another process, skipped", job)
+            continue
         out = job.folder(results)
         out.mkdir(parents=True, exist_ok=True)
         for name in OUTPUTS:

@@ -459,6 +459,29 @@ def test_grid_looks_again_before_each_run_so_two_grids_share_one_list(
     assert "in use by another run" in (rune.folder(results) / "train.log").read_text()
 
 
+def test_a_ray_task_leaves_a_run_another_process_is_writing_on_its_node(
+    tmp_path, hold_run_folder, monkeypatch
+):
+    """The Ray task looks at the worker's folder itself (the driver only sees its own
+    results): a run being written there is left to its writer, and none of its unfinished
+    files come back to overwrite the driver's copy."""
+    job = _toy_grid(methods=("mbp",)).jobs[0]
+    folder = job.folder(tmp_path / "worker")
+    hold_run_folder(folder)
+    (folder / "metrics.csv").write_text("env_step\n500\n")  # the other process's, unfinished
+    args = job.train_args(folder, 1)
+    assert grid_module._ray_train(args, str(folder)) == {"returncode": 0, "in_use": 1}
+    assert not (folder / "train.log").exists()  # nothing was started
+    # the look before the start misses the other process (it took the folder in the same
+    # moment): the trainer refuses the folder, and still nothing comes back
+    looks = [False]
+    real = grid_module.in_use
+    monkeypatch.setattr(grid_module, "in_use", lambda f: looks.pop() if looks else real(f))
+    files = grid_module._ray_train(args, str(folder))
+    assert files["in_use"] == 1 and files["returncode"] != 0 and "metrics.csv" not in files
+    assert "in use by another run" in (folder / "train.log").read_text()
+
+
 def test_a_run_stopped_on_request_ends_the_grid_and_is_not_called_a_failure(
     tmp_path, monkeypatch, capsys
 ):
