@@ -341,10 +341,17 @@ def test_pretraining_learns_the_value_from_the_novelty_alone_until_the_first_lab
     # without the reward heads in the target, changing them changes nothing; with them it does
     assert value_loss(agent.model, True) == pytest.approx(value_loss(other_heads, True))
     assert value_loss(agent.model, False) != pytest.approx(value_loss(other_heads, False))
-    # β_n, not faded, while no label is in; off (and no novelty computed) from the first one
+    # the update passes β_n, not faded, and the novelty alone while no label is in; neither
+    # (and no novelty computed) from the first label on
+    calls = []
+    real = agent._joint_loss
+    agent._joint_loss = lambda *a, **k: calls.append(k) or real(*a, **k)
     agent.labels = type(labels)(agent.config.model.reward_members, 1)
     agent.set_budget_left(0.5)
-    assert agent.pretraining and agent._novelty_weight().item() == pytest.approx(1.0)
     agent.update(buffer)
+    assert agent.pretraining and calls[-1]["novelty_only"] is True
+    assert calls[-1]["novelty_weight"].item() == pytest.approx(1.0)
     agent.labels = labels
-    assert not agent.pretraining and agent._novelty_weight() is None
+    agent.update(buffer)
+    assert not agent.pretraining and calls[-1]["novelty_only"] is False
+    assert calls[-1]["novelty_weight"] is None
