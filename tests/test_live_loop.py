@@ -79,6 +79,7 @@ def _check_run(svc: Service, out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
+@pytest.mark.timeout(600)  # above the agent's own 400 s wait, whose message says why
 def test_agent_learns_from_the_teacher_through_the_service(loop):
     svc, tokens, tmp = loop
     agent = _agent(svc, tmp / "run", tokens["agent"], env_steps=3000)
@@ -115,6 +116,7 @@ def test_agent_learns_from_the_teacher_through_the_service(loop):
     assert len(list(svc.data_dir.rglob("*.mp4"))) == clips
 
 
+@pytest.mark.timeout(1200)  # above its own waits (300 + 300 + 400 s), whose messages say why
 def test_killing_the_service_and_the_agent_loses_and_doubles_nothing(loop):
     svc, tokens, tmp = loop
     out = tmp / "run"
