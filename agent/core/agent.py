@@ -167,7 +167,7 @@ def joint_loss(
         flat_next = next_z.reshape(-1, next_z.shape[-1])
         next_q = model.Q(flat_next, model.pi(flat_next)[0], target=True).float()
         td_target = reward + o.discount * next_q[pick].min(0).values  # (H * B,)
-        if o.value_targets == "per_member":  # (K_q, H * B); mean over members unchanged
+        if o.value_targets == "per_member" and not novelty_only:  # (K_q, H * B); same mean
             td_target = td_target + member_value_offsets(member_rewards, next_q, o.discount)
     q = model.Q(zs[:-1].reshape(-1, zs.shape[-1]), flat_a).float()  # (K_q, H * B)
     weights = (o.consistency_rho ** torch.arange(horizon, dtype=torch.float32)).repeat_interleave(

@@ -341,6 +341,10 @@ def test_pretraining_learns_the_value_from_the_novelty_alone_until_the_first_lab
     # without the reward heads in the target, changing them changes nothing; with them it does
     assert value_loss(agent.model, True) == pytest.approx(value_loss(other_heads, True))
     assert value_loss(agent.model, False) != pytest.approx(value_loss(other_heads, False))
+    # nor do they enter through the per-member targets' offsets
+    o = replace(o, value_targets="per_member")
+    assert value_loss(agent.model, True) == pytest.approx(value_loss(other_heads, True))
+    o = replace(o, value_targets="shared")
     # the update passes β_n, not faded, and the novelty alone while no label is in; neither
     # (and no novelty computed) from the first label on
     calls = []
