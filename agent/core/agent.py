@@ -303,10 +303,9 @@ class UBP2Agent:
         β_n × the budget left (the tuner's, which the trainer sets), or with
         `novelty_schedule='pretrain'` β_n while pre-training and off from the first label."""
         o = self.config.optim
-        if o.novelty_coef <= 0 or (o.novelty_schedule == "pretrain" and not self.pretraining):
-            return None
-        scale = 1.0 if o.novelty_schedule == "pretrain" else self.tuner.budget_left
-        return torch.tensor(o.novelty_coef * scale)
+        if o.novelty_schedule == "pretrain":
+            return torch.tensor(o.novelty_coef) if self.pretraining else None
+        return torch.tensor(o.novelty_coef * self.tuner.budget_left) if o.novelty_coef > 0 else None
 
     def freeze_reward(self) -> None:
         """The trainer's news that the budget is spent (also after resuming past it): with
