@@ -466,7 +466,7 @@ def _add_bench_commands(sub) -> None:
 def _cmd_bench_learning(args: argparse.Namespace) -> int:
     import os
 
-    from agent.bench.grid import STOPPED, Grid, run_local, run_ray
+    from agent.bench.grid import IN_USE, STOPPED, Grid, run_local, run_ray
     from agent.core.config import METHOD_PRESETS
     from agent.envs.tasks import canonical_task
     from agent.errors import unknown_choice
@@ -496,7 +496,7 @@ def _cmd_bench_learning(args: argparse.Namespace) -> int:
     pending = [job for job in pending if job not in elsewhere]
     print(f"{finished} of {len(grid.jobs)} runs finished; {len(pending)} to go")
     for job in elsewhere:
-        print(f"running in another process, skipped: {job.task} {job.label} seed {job.seed}")
+        print(f"{IN_USE}: {job.task} {job.label} seed {job.seed}")
     if args.dry_run or not pending:
         for job in pending:
             print(f"  {job.task} {job.label} seed {job.seed}")

@@ -40,6 +40,8 @@ TASK_SETTINGS: dict[str, dict[str, int]] = {
 DEFAULT_SETTINGS = {"budget": 500, "queries_per_round": 50, "round_every_env_steps": 5000}
 OUTPUTS = ("metrics.csv", "config.json", "summary.json")
 STOPPED = 130
+# what a grid reports for a run another process is writing (a second grid over the same results)
+IN_USE = "running in another process, skipped"
 """The exit status of a trainer stopped on request (Ctrl-C, SIGTERM), with a checkpoint to
 resume from (`agent.cli.main`)."""
 
@@ -213,7 +215,7 @@ def run_local(
                     report("finished by another process, skipped", job)
                     continue
                 if in_use(out):
-                    report("running in another process, skipped", job)
+                    report(IN_USE, job)
                     continue
                 out.mkdir(parents=True, exist_ok=True)
                 logfile = (out / "train.log").open("a")
@@ -229,7 +231,7 @@ def run_local(
                 logfile.close()
                 running.remove((proc, job, logfile))
                 if proc.returncode != 0 and in_use(job.folder(results)):
-                    report("running in another process, skipped", job)  # it started first
+                    report(IN_USE, job)  # it started first
                     continue
                 status[job] = proc.returncode
                 if proc.returncode == STOPPED:
@@ -307,7 +309,7 @@ def run_ray(
         job = futures[ready[0]]
         files = ray.get(ready[0])
         if files.get("in_use"):
-            report("running in another process, skipped", job)
+            report(IN_USE, job)
             continue
         out = job.folder(results)
         out.mkdir(parents=True, exist_ok=True)
