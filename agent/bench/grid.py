@@ -40,10 +40,11 @@ TASK_SETTINGS: dict[str, dict[str, int]] = {
 DEFAULT_SETTINGS = {"budget": 500, "queries_per_round": 50, "round_every_env_steps": 5000}
 OUTPUTS = ("metrics.csv", "config.json", "summary.json")
 STOPPED = 130
-# what a grid reports for a run another process is writing (a second grid over the same results)
-IN_USE = "running in another process, skipped"
 """The exit status of a trainer stopped on request (Ctrl-C, SIGTERM), with a checkpoint to
 resume from (`agent.cli.main`)."""
+IN_USE = "running in another process, skipped"
+"""What a grid reports for a run another process is writing (a second grid over the same
+results, or a second grid over the same Ray workers' results)."""
 
 
 def run_label(method: str, teacher: str = "oracle") -> str:
