@@ -449,16 +449,17 @@ def _add_bench_commands(sub) -> None:
     again.add_argument("--results", type=Path, default=Path("benchmarks/results/learning"))
     again.add_argument(
         "--act",
-        choices=["trainer", "plan", "policy"],
+        choices=["trainer", "plan", "policy", "sample"],
         default="trainer",
         help="how UBP2/MBP act: as the trainer evaluated (default), always plan (β = 0), or "
-        "always with π; compares the planner with its policy on the same checkpoints",
+        "always with π's mean action; compares the planner with its policy on the same "
+        "checkpoints. 'sample': every method acts with π's sampled actions, as training "
+        "episodes do after the budget switch",
     )
     again.add_argument(
         "--out",
         type=Path,
-        help="default: 'reevaluate' beside --results ('reevaluate-plan' or "
-        "'reevaluate-policy' with --act plan or policy)",
+        help="default: 'reevaluate' beside --results ('reevaluate-ACT' with another --act)",
     )
     again.set_defaults(run=_cmd_bench_reevaluate)
 

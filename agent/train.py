@@ -122,13 +122,24 @@ def evaluation_plans(state: LoopState, run: RunConfig) -> bool:
 
 
 def evaluate(
-    agent, config: AgentConfig, state: LoopState, goal_seed: int, episodes: int
+    agent,
+    config: AgentConfig,
+    state: LoopState,
+    goal_seed: int,
+    episodes: int,
+    sample: bool = False,
 ) -> tuple[list[bool], list[float]]:
     """Evaluation episodes (success: any step succeeded; the true return) on the goals that
     `goal_seed` draws. They exploit: no optimism bonus, no action noise; UBP2 and MBP plan
-    while `state` is in the planning phase (past the random seed steps), then act with π."""
+    while `state` is in the planning phase (past the random seed steps), then act with π.
+
+    `sample` (a diagnostic) acts with π's sampled actions instead, as training episodes do
+    once the budget is spent (the baselines': always), with π's noise drawn from `goal_seed`.
+    """
     r = config.run
-    planning = evaluation_plans(state, r)
+    planning = evaluation_plans(state, r) and not sample
+    if sample:
+        torch.manual_seed(goal_seed)
     env = make_env(r.task, goal_seed, r.action_repeat)
     successes, returns = [], []
     try:
@@ -137,7 +148,8 @@ def evaluate(
             agent.start_episode()
             success, total = False, 0.0
             while True:
-                result = env.step(agent.eval_action(obs, planning))
+                action = agent.policy_action(obs) if sample else agent.eval_action(obs, planning)
+                result = env.step(action)
                 success = success or result.oracle.success
                 total += result.oracle.true_reward
                 obs = result.obs

@@ -10,7 +10,9 @@ act with π after the budget switch). Every run and checkpoint sees one goal seq
 
 `act` changes how UBP2 and MBP act: "plan" plans at every checkpoint (with β = 0) and
 "policy" acts with π at every checkpoint, so the planner and the policy it trains can be
-compared on the same weights and goals (the CLI writes those to their own folder).
+compared on the same weights and goals; "sample" acts with π's sampled actions (every
+method), as the training episodes after the budget switch do, so π's mean and its noisy
+actions can be compared too (the CLI writes each to its own folder).
 
 Results go to `OUT/TASK/LABEL/seedS.csv`, one row per checkpoint. Checkpoints already there
 are skipped, so an interrupted re-evaluation resumes (whatever episode count and goal seed
@@ -40,7 +42,8 @@ def evaluate_checkpoint(
 ) -> dict:
     """One CSV row: `episodes` evaluation episodes of `agent` (built for the run's `config`)
     with the weights saved in `checkpoint`. UBP2/MBP act as the trainer's evaluation did at
-    the checkpoint (`act` "trainer"), always plan ("plan") or always use π ("policy")."""
+    the checkpoint (`act` "trainer"), always plan ("plan") or always use π's mean action
+    ("policy"); with "sample" every method acts with π's sampled actions."""
     from agent.train import LoopState, evaluate, evaluation_plans
 
     state = LoopState(**json.loads((checkpoint / MARKER).read_text())["state"])
@@ -48,7 +51,7 @@ def evaluate_checkpoint(
         state = replace(state, planning=act == "plan")
     agent.load_state_dict(torch.load(checkpoint / "agent.pt", weights_only=False))
     start = time.perf_counter()
-    successes, returns = evaluate(agent, config, state, goal_seed, episodes)
+    successes, returns = evaluate(agent, config, state, goal_seed, episodes, act == "sample")
     return {
         "env_step": state.env_step,
         "phase": "plan" if evaluation_plans(state, config.run) else "policy",

@@ -649,15 +649,22 @@ def test_reevaluate_replays_kept_checkpoints_as_the_trainer_evaluates_and_resume
     assert main(args) == 0 and path.stat().st_mtime_ns == stamp
     # a run without kept checkpoints is a one-line error
     assert main([*args[:7], "mbp", *args[8:]]) == 2
-    # --act: the same checkpoints with π throughout, and planning throughout (past the seed
-    # steps), each in its own folder; the trainer's own figures are where it acted the same way
-    for act in ("policy", "plan"):
-        assert main([*args[:-1], str(tmp_path / act), "--act", act]) == 0
+    # --act: the same checkpoints with π throughout, planning throughout (past the seed
+    # steps), and π's sampled actions throughout, each in its own folder; the trainer's own
+    # figures are where it acted the same way
+    acts = ("policy", "plan", "sample", "sample-again")
+    for act in acts:
+        assert main([*args[:-1], str(tmp_path / act), "--act", act.split("-")[0]]) == 0
     acted = {
         act: list(csv.DictReader((tmp_path / act / "toy-reach" / "ubp2" / "seed0.csv").open()))
-        for act in ("policy", "plan")
+        for act in acts
     }
     assert [r["phase"] for r in acted["policy"]] == ["policy"] * len(kept)
+    assert [r["phase"] for r in acted["sample"]] == ["policy"] * len(kept)
+    # π's noise is drawn from the goal seed: the same figures again (what it acts with is
+    # tested in tests/agent/test_training.py)
+    figures = {a: [(r["successes"], r["mean_return"]) for r in acted[a]] for a in acts}
+    assert figures["sample"] == figures["sample-again"]
     assert [r["phase"] for r in acted["plan"]] == ["plan" if s > 100 else "policy" for s in kept]
     for row in rows:
         same = acted[row["phase"]][[int(r["env_step"]) for r in rows].index(int(row["env_step"]))]

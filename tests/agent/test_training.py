@@ -16,6 +16,7 @@ import torch
 from agent import stopping
 from agent.core.budget import BudgetExceededError, PreferenceBudget
 from agent.core.config import task_defaults
+from agent.envs import make_env
 from agent.errors import ConfigError
 from agent.feedback import TeacherFeedback
 from agent.machine import cpu_name
@@ -30,7 +31,7 @@ from agent.runlock import (
 )
 from agent.stopping import Stopped
 from agent.teachers import make_teacher
-from agent.train import METRIC_FIELDS, Trainer, branch
+from agent.train import METRIC_FIELDS, LoopState, Trainer, branch, build_agent, evaluate
 
 
 def _short_config(env_steps=800, budget=30, **query):
@@ -64,6 +65,39 @@ def _rows(out: Path) -> list[dict]:
 def _resumed(out: Path, env_steps: int) -> Trainer:
     oracle = TeacherFeedback(make_teacher("oracle", 0))
     return Trainer(_short_config(env_steps=env_steps), out, oracle, resume=True)
+
+
+class _Recording:
+    """A real agent, with the calls that evaluation episodes make of it recorded."""
+
+    def __init__(self, agent) -> None:
+        self.agent, self.calls = agent, set()
+
+    def start_episode(self) -> None:
+        self.agent.start_episode()
+
+    def eval_action(self, obs, planning: bool):
+        self.calls.add(("eval_action", planning))
+        return self.agent.policy_action(obs, explore=False)  # π's mean: no planner to compile
+
+    def policy_action(self, obs, explore: bool = True):
+        self.calls.add(("policy_action", explore))
+        return self.agent.policy_action(obs, explore)
+
+
+def test_evaluation_acts_with_pis_samples_only_when_asked_and_draws_them_from_the_goal_seed():
+    config = _short_config()
+    env = make_env("toy-reach", 0, config.run.action_repeat)
+    agent = _Recording(build_agent(env.spec.obs_dim, env.spec.action_dim, config))
+    env.close()
+    planning = LoopState(env_step=1000, planning=True)
+    exploit = evaluate(agent, config, planning, 7, 2)
+    assert agent.calls == {("eval_action", True)}
+    agent.calls.clear()
+    sampled = evaluate(agent, config, planning, 7, 2, sample=True)
+    assert agent.calls == {("policy_action", True)}  # π's noisy actions, never the planner
+    assert sampled != exploit
+    assert evaluate(agent, config, planning, 7, 2, sample=True) == sampled
 
 
 def test_budget_rules():
