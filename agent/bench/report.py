@@ -101,6 +101,12 @@ def _method_key(label: str) -> tuple[int, str]:
     return (1, label) if is_ubp2(label) else (2 + BASELINES.index(method), label)
 
 
+def _won(success: float, episodes: int | None) -> float:
+    """An evaluation's success as the exact fraction of its `episodes` won (as written when
+    the run's episode count is unknown)."""
+    return round(success * episodes) / episodes if episodes else success
+
+
 def load(results: Path) -> Results:
     out = Results()
     for path in sorted(results.glob("*/*/seed*/metrics.csv")):
@@ -108,7 +114,14 @@ def load(results: Path) -> Results:
         rows = list(csv.DictReader(path.open()))
         if not rows:
             continue
-        evals = {int(r["env_step"]): float(r["eval_success"]) for r in rows if r["eval_success"]}
+        # The trainer writes each evaluation's fraction of episodes won to 3 decimals (1/3 as
+        # 0.333); back to the exact fraction, so runs with the same wins compare equal.
+        episodes = read_json(folder / "config.json").get("run", {}).get("eval_episodes")
+        evals = {
+            int(r["env_step"]): _won(float(r["eval_success"]), episodes)
+            for r in rows
+            if r["eval_success"]
+        }
         accuracy = {
             int(r["env_step"]): float(r["reward_accuracy"])
             for r in rows
@@ -490,7 +503,7 @@ def _where_ubp2_lost(per_task: dict[str, dict[str, Curve | None]]) -> list[str]:
                 s = common[-1]
                 compared += 1
                 ours, theirs = mine.iqm[mine.steps.index(s)], c.iqm[c.steps.index(s)]
-                if theirs > ours:
+                if theirs > ours + 1e-9:  # IQMs of equal wins may differ in the last bit
                     out.append(
                         f"- {task}: {label} is above {name} at {s:,} env steps "
                         f"({theirs:.2f} against {ours:.2f})."

@@ -69,6 +69,7 @@ def mean_ranks(table: dict[str, dict[str, float]]) -> dict[str, float]:
     `table` maps task -> method -> score; a method is ranked only on the tasks it has."""
     ranks: dict[str, list[float]] = {}
     for scores in table.values():
+        scores = {method: round(value, 9) for method, value in scores.items()}  # float noise
         ordered = sorted(scores.values(), reverse=True)
         for method, value in scores.items():
             first = ordered.index(value) + 1

@@ -121,6 +121,24 @@ def _fake_run(
         (folder / "summary.json").write_text(json.dumps(summary))
 
 
+def test_runs_that_won_the_same_episodes_tie_though_written_to_3_decimals(tmp_path):
+    results = tmp_path / "results"
+    # 3 evaluation episodes: the trainer writes 1/3 as 0.333 and 2/3 as 0.667
+    for method, seeds in (("ubp2", (1.0, 0.333)), ("mrn", (0.667, 0.667))):
+        for seed, last in enumerate(seeds):
+            _fake_run(results, "window-close-v3", method, seed, [0.0, last])
+            config = results / "window-close-v3" / method / f"seed{seed}" / "config.json"
+            config.write_text(json.dumps({"run": {"eval_episodes": 3}}))
+    text = build(results, None, reps=300)
+    assert "mrn is above" not in text
+    assert "| ubp2 | oracle | 1.50 | 1 |" in text and "| mrn | oracle | 1.50 | 1 |" in text
+    # without the episode count the written figures are all there is: 0.667 is above 0.6665
+    for config in results.glob("*/*/seed*/config.json"):
+        config.unlink()
+    text = build(results, None, reps=300)
+    assert "window-close-v3: mrn is above UBP2 at 20,000 env steps" in text
+
+
 def test_report_tables_ranks_and_where_ubp2_lost(tmp_path):
     results = tmp_path / "results"
     for seed, values in enumerate(([0, 1.0], [0, 1.0], [0, 0.0])):
