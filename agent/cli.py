@@ -80,6 +80,19 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
     ablations.add_argument("--fixed-beta", type=float, help="fix β_r = β_d = β_v to this")
     ablations.add_argument("--queries", choices=QUERY_METHODS, help="query selection method")
     ablations.add_argument(
+        "--top-pairs",
+        type=float,
+        metavar="SHARE",
+        help="share of the candidate query pairs drawn with both segments from the top of the "
+        "predicted return (default 0; 0.5 in the ubp2-top preset)",
+    )
+    ablations.add_argument(
+        "--top-quantile",
+        type=float,
+        metavar="Q",
+        help="the top fraction of the predicted return --top-pairs draws from (default 0.1)",
+    )
+    ablations.add_argument(
         "--bonus-strength", type=float, help="ρ of every auto-tuned bonus (docs/algorithm.md)"
     )
     ablations.add_argument(
@@ -253,6 +266,10 @@ def _train_config(args: argparse.Namespace):
         bonus = replace(bonus, strength_r=r, strength_d=r, strength_v=r)
     if args.queries is not None:
         query_cfg = replace(query_cfg, method=args.queries)
+    if args.top_pairs is not None:
+        query_cfg = replace(query_cfg, top_pairs=args.top_pairs)
+    if args.top_quantile is not None:
+        query_cfg = replace(query_cfg, top_quantile=args.top_quantile)
     if args.horizon is not None:
         planner = replace(planner, horizon=args.horizon)
     optim = config.optim

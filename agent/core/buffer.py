@@ -91,14 +91,7 @@ class ReplayBuffer:
         index `since` on (the whole buffer by default), the two segments of each pair different
         (a segment compared with itself tells nothing and would show a person the same clip
         twice). Empty when fewer than two segments fit."""
-        valid = self.valid_starts(length, since)
-        if len(valid) < 2:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        starts = rng.choice(valid, size=2 * count)
-        first, second = starts[:count], starts[count:]
-        while (same := first == second).any():  # redraw only the collisions
-            second[same] = rng.choice(valid, size=int(same.sum()))
-        return first, second
+        return pairs_among(self.valid_starts(length, since), count, rng)
 
     def segment_arrays(self, starts: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
         """Observations (M, length, obs_dim) and actions (M, length, A) of segments."""
@@ -157,3 +150,18 @@ class ReplayBuffer:
                 prefix = f"context/{int(ep)}/"
                 fields = {k[len(prefix) :]: data[k] for k in data.files if k.startswith(prefix)}
                 self.contexts[int(ep)] = EpisodeContext(episode=int(ep), arrays=fields)
+
+
+def pairs_among(
+    starts: np.ndarray, count: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """`count` random pairs of different segments from the segment starts `starts` (drawn with
+    replacement, a collision redrawn); empty when `starts` holds fewer than two."""
+    starts = np.unique(starts)
+    if len(starts) < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    drawn = rng.choice(starts, size=2 * count)
+    first, second = drawn[:count], drawn[count:]
+    while (same := first == second).any():  # redraw only the collisions
+        second[same] = rng.choice(starts, size=int(same.sum()))
+    return first, second

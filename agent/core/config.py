@@ -151,6 +151,16 @@ class QueryConfig:
     """Candidate pairs drawn from the whole buffer per query asked (B-Pref uses 10)."""
     promise_weight: float = 0.5
     """κ in the optimistic score: weight of the predicted return of the better segment."""
+    top_pairs: float = 0.0
+    """Share of the candidate pairs whose two segments are both drawn from the top
+    `top_quantile` of the ensemble-mean predicted return (among a pool of random segments of
+    the buffer), so that a round can rank the best behaviour found against itself; the rest are
+    random pairs, and all are ranked together by `method`. Random pairs seldom hold two of the
+    few best segments, and where the learned reward is flat at the top (a part-shut door worth
+    as much as a shut one, docs/benchmarks.md Session 28) the members agree there, so the labels
+    never tell those states apart. 0 (the default): every candidate pair is random."""
+    top_quantile: float = 0.1
+    """The top fraction of the predicted return that `top_pairs` draws from."""
 
 
 @dataclass(frozen=True)
@@ -343,6 +353,10 @@ class AgentConfig:
             raise unknown_choice("value targets", self.optim.value_targets, VALUE_TARGETS)
         if self.planner.elites > self.planner.samples + self.planner.policy_trajectories:
             raise ConfigError("planner elites must not exceed samples + policy trajectories")
+        if not 0 <= self.query.top_pairs <= 1:
+            raise ConfigError(f"top pairs must be a share from 0 to 1, got {self.query.top_pairs}")
+        if not 0 < self.query.top_quantile <= 1:
+            raise ConfigError(f"the top quantile must be in (0, 1], got {self.query.top_quantile}")
         if self.optim.reward_logit_penalty < 0:
             raise ConfigError("the reward logit penalty must be >= 0")
         if self.optim.novelty_coef < 0:
@@ -412,6 +426,10 @@ NOVELTY_COEF = 0.1
 """β_n of the `ubp2-novelty` preset: the value tried on door-close seed 1 (docs/benchmarks.md,
 Session 22)."""
 
+TOP_PAIRS = 0.5
+"""Share of `ubp2-top`'s candidate pairs drawn from the top of the predicted return (both
+segments): half, so that the other half still ranks the rest of the buffer."""
+
 PRETRAIN_NOVELTY_COEF = 1.0
 """β_n of the `ubp2-pretrain` preset: the novelty is the TD target's only reward until the first
 labels, so its weight sets only the value's scale; 1 puts a step's novelty (about 1 on average)
@@ -436,6 +454,9 @@ METHOD_PRESETS: dict[str, str] = {
     "ubp2-pretrain": "UBP2 after PEBBLE's unsupervised pre-training: 1,000 random env steps, "
     "then planning on a k-NN state-novelty value alone until the first query round at 10,000 "
     "(an experiment, docs/benchmarks.md Session 31)",
+    "ubp2-top": "UBP2 with half its candidate query pairs drawn from the top tenth of the "
+    "predicted return, both segments, so labels rank the best behaviour found against itself "
+    "(an experiment, docs/benchmarks.md Session 36)",
     **BASELINE_PRESETS,
 }
 
@@ -476,6 +497,8 @@ def apply_method(
         optim = replace(optim, novelty_coef=PRETRAIN_NOVELTY_COEF, novelty_schedule="pretrain")
         config = _pretraining_schedule(config, given)
         query = config.query
+    elif method == "ubp2-top":
+        query = replace(query, top_pairs=TOP_PAIRS)
     elif method in BASELINE_PRESETS:
         config = _baseline_schedule(config, given)
         query = replace(config.query, method="disagreement")

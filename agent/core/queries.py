@@ -6,12 +6,13 @@ All scores take the members' segment returns R_k(σ⁰), R_k(σ¹) of M candidat
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
 
-from agent.core.buffer import ReplayBuffer
+from agent.core.buffer import ReplayBuffer, pairs_among
 from agent.core.config import QueryConfig
 from agent.core.uncertainty import preference_probabilities
 from agent.preferences import QueryPair, Segment
@@ -105,12 +106,20 @@ def propose_queries(
     since: int = 0,
 ) -> list[QueryPair]:
     """Draw `candidates_per_query` × `count` pairs from the buffer (from transition `since`
-    on; the whole buffer by default) and keep the global top `count` by `method`
+    on; the whole buffer by default), a share `top_pairs` of them among the top of the
+    predicted return (`top_pairs`), and keep the global top `count` by `method`
     (`select_queries`), as numbered `QueryPair`s."""
     length = query.segment_length
     candidates = count * query.candidates_per_query
-    first, second = buffer.sample_pairs(candidates, length, rng, since)
-    if len(first) == 0:
+    at_top = round(candidates * query.top_pairs)
+    first, second = buffer.sample_pairs(candidates - at_top, length, rng, since)
+    if at_top:
+        top_first, top_second = top_pairs(
+            buffer, returns_of, at_top, length, query.top_quantile, rng, since
+        )
+        first, second = np.concatenate([first, top_first]), np.concatenate([second, top_second])
+    candidates = len(first)
+    if candidates == 0:
         return []
     returns = returns_of(np.concatenate([first, second]), length)
     r0, r1 = returns[:, :candidates], returns[:, candidates:]
@@ -126,6 +135,28 @@ def propose_queries(
         )
         for j, i in enumerate(chosen)
     ]
+
+
+def top_pairs(
+    buffer: ReplayBuffer,
+    returns_of: SegmentReturns,
+    count: int,
+    length: int,
+    quantile: float,
+    rng: np.random.Generator,
+    since: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`count` pairs of different segments, both among the top `quantile` by ensemble-mean
+    predicted return of a pool of 2 × `count` / `quantile` distinct random segments (the whole
+    buffer's, from transition `since` on, where fewer fit): about 2 × `count` top segments,
+    drawn as `ReplayBuffer.sample_pairs` draws, so each is in about one pair."""
+    valid = buffer.valid_starts(length, since)
+    if len(valid) < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    pool = rng.choice(valid, size=min(len(valid), math.ceil(2 * count / quantile)), replace=False)
+    predicted = returns_of(pool, length).mean(0).float().numpy()
+    kept = max(2, math.ceil(quantile * len(pool)))
+    return pairs_among(pool[np.argsort(-predicted, kind="stable")[:kept]], count, rng)
 
 
 def pair_disagreement(returns_of: SegmentReturns, pairs: Sequence[QueryPair]) -> np.ndarray:

@@ -197,6 +197,23 @@ def test_reward_epochs_reach_every_method():
         config("--reward-epochs", "0")
 
 
+def test_top_pairs_come_from_the_preset_or_the_flags_and_are_checked():
+    from agent.cli import _train_config, build_parser
+
+    def query(*flags):
+        return _train_config(build_parser().parse_args(["train", *flags])).query
+
+    assert query().top_pairs == 0.0 and query().top_quantile == 0.1
+    assert query("--method", "ubp2-top").top_pairs == 0.5
+    # a flag wins over the preset
+    assert query("--method", "ubp2-top", "--top-pairs", "0.2").top_pairs == 0.2
+    assert query("--top-pairs", "1", "--top-quantile", "0.05").top_quantile == 0.05
+    with pytest.raises(ConfigError, match=r"top pairs must be a share from 0 to 1, got 1\.5"):
+        query("--top-pairs", "1.5")
+    with pytest.raises(ConfigError, match=r"top quantile must be in \(0, 1\], got 0\.0"):
+        query("--top-quantile", "0")
+
+
 def test_bf16_is_the_default_only_where_the_cpu_multiplies_it_natively(monkeypatch, tmp_path):
     """Without AMX or AVX512-BF16, PyTorch emulates bf16 matmuls (10x slower planning steps
     than fp32 on an AVX2 EPYC, docs/benchmarks.md): such a CPU runs fp32 unless told."""

@@ -36,6 +36,7 @@ def _diff(a: AgentConfig, b: AgentConfig) -> dict:
         ("horizon-5", {"planner.horizon": 5}),
         ("half-budget", {"query.budget": 250, "query.queries_per_round": 25}),
         ("ubp2-novelty", {"optim.novelty_coef": 0.1}),
+        ("ubp2-top", {"query.top_pairs": 0.5}),
         (
             "ubp2-pretrain",
             {

@@ -1,13 +1,18 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
 from agent.core.buffer import ReplayBuffer
+from agent.core.config import QueryConfig
 from agent.core.queries import (
     disagreement_score,
     entropy_score,
     optimistic_score,
+    propose_queries,
     select_queries,
+    top_pairs,
 )
 from agent.envs.types import EpisodeContext, OracleFeedback, StepResult
 
@@ -103,3 +108,55 @@ def test_pairs_can_be_drawn_from_the_later_part_of_the_buffer_only():
     drawn = set(first.tolist()) | set(second.tolist())
     assert drawn == set(buffer.valid_starts(5, since=12).tolist())
     assert len(buffer.valid_starts(5, since=27)) == 0  # nothing fits after 27
+
+
+def _one_episode(steps: int) -> ReplayBuffer:
+    buffer = ReplayBuffer(steps, 2, 1, 1)
+    for _ in range(steps):
+        result = StepResult(np.zeros(2), False, 1, np.zeros(1), OracleFeedback(0.0, False))
+        buffer.add(np.zeros(2), np.zeros(1), result, 0, EpisodeContext(0))
+    return buffer
+
+
+def _flat_at_the_top(starts: np.ndarray, length: int) -> torch.Tensor:
+    """Three members whose predicted return climbs with the start index and is flat (and
+    agreed on) from start 900 on, as the learned reward is above a part-shut door."""
+    base = torch.as_tensor(np.minimum(starts, 900) / 100.0, dtype=torch.float32)
+    wobble = torch.as_tensor(np.sin(starts), dtype=torch.float32) * (torch.as_tensor(starts) < 900)
+    return torch.stack([base + 0.3 * wobble, base - 0.3 * wobble, base])
+
+
+def test_top_pairs_pair_only_segments_from_the_top_of_the_predicted_return():
+    buffer = _one_episode(110)  # 101 starts for segments of 10 steps
+    rng = np.random.default_rng(0)
+    first, second = top_pairs(buffer, _flat_at_the_top, 5, 10, 0.1, rng)
+    # the pool is all 101 starts (fewer than 2 × 5 / 0.1 fit); its top 11 are starts 90..100
+    assert len(first) == len(second) == 5 and not (first == second).any()
+    assert set(first.tolist()) | set(second.tolist()) <= set(range(90, 101))
+    # from the later part of the buffer only, as the random pairs can be
+    first, second = top_pairs(buffer, _flat_at_the_top, 50, 10, 0.5, rng, since=60)
+    assert min(first.min(), second.min()) >= 60
+    assert len(top_pairs(_one_episode(10), _flat_at_the_top, 5, 10, 0.1, rng)[0]) == 0
+
+
+def test_top_pairs_let_a_round_ask_about_the_best_segments_against_each_other():
+    buffer = _one_episode(1010)  # starts 0..1000; the top tenth (900 on) is flat
+    query = QueryConfig(segment_length=10, candidates_per_query=10)
+
+    def both_at_top(share: float) -> int:
+        pairs = propose_queries(
+            buffer,
+            _flat_at_the_top,
+            "optimistic",
+            20,
+            replace(query, top_pairs=share),
+            0,
+            np.random.default_rng(1),
+        )
+        assert len(pairs) == 20 and [p.query_id for p in pairs] == list(range(20))
+        return sum(p.first.start >= 900 and p.second.start >= 900 for p in pairs)
+
+    # 200 random candidates hold about two pairs of top segments; half of them drawn at the
+    # top hold 100, and the optimistic score ranks those coin flips (nearly all) first
+    assert both_at_top(0.0) <= 3
+    assert both_at_top(0.5) >= 15
