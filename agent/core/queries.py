@@ -106,9 +106,9 @@ def propose_queries(
     since: int = 0,
 ) -> list[QueryPair]:
     """Draw `candidates_per_query` × `count` pairs from the buffer (from transition `since`
-    on; the whole buffer by default), a share `top_pairs` of them among the top of the
-    predicted return (`top_pairs`), and keep the global top `count` by `method`
-    (`select_queries`), as numbered `QueryPair`s."""
+    on; the whole buffer by default), the share `query.top_pairs` of them with both segments
+    among the top of the predicted return (`top_pairs`), and keep the global top `count` by
+    `method` (`select_queries`), as numbered `QueryPair`s."""
     length = query.segment_length
     candidates = count * query.candidates_per_query
     at_top = round(candidates * query.top_pairs)
