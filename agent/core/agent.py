@@ -28,6 +28,9 @@ from agent.preferences import QueryPair
 
 log = logging.getLogger(__name__)
 
+REWARD_FIT_BATCH = 64
+"""Labelled pairs per step of the reward re-fit (`UBP2Agent.train_reward`)."""
+
 
 def autocast(enabled: bool):
     """bf16 autocast on CPU, or nothing."""
@@ -266,6 +269,12 @@ class UBP2Agent:
         self._policy_terms = (
             torch.compile(policy_terms, dynamic=False) if compiled else policy_terms
         )
+        # The reward re-fit's full batches (`REWARD_FIT_BATCH` pairs) run one compiled graph,
+        # forward and backward; a round's last, smaller batch stays eager (its size changes
+        # with every label, and a graph per size would be compiled for one pass each).
+        self._fit_pair_loss = (
+            torch.compile(labelled_pair_loss, dynamic=False) if compiled else labelled_pair_loss
+        )
 
     # --- acting -------------------------------------------------------------------------
     def _sync_plan_model(self) -> None:
@@ -354,7 +363,8 @@ class UBP2Agent:
         self, buffer: ReplayBuffer, idx: np.ndarray, detach_latent: bool
     ) -> tuple[torch.Tensor, float]:
         obs, actions, target, counts = self._pair_tensors(buffer, idx)
-        loss, returns = labelled_pair_loss(
+        loss_fn = self._fit_pair_loss if len(idx) == REWARD_FIT_BATCH else labelled_pair_loss
+        loss, returns = loss_fn(
             self.model,
             obs,
             actions,
@@ -463,8 +473,8 @@ class UBP2Agent:
         for epochs in range(1, o.reward_epochs + 1):
             order = self.rng.permutation(n)
             correct = []
-            for begin in range(0, n, 64):
-                idx = order[begin : begin + 64]
+            for begin in range(0, n, REWARD_FIT_BATCH):
+                idx = order[begin : begin + REWARD_FIT_BATCH]
                 with autocast(self.config.model.bf16):
                     loss, acc = self._pair_loss(
                         buffer, idx, detach_latent=not o.reward_trains_encoder

@@ -236,7 +236,8 @@ class OptimConfig:
     visited states; from the first labels on, no novelty."""
     compile: bool = True
     """torch.compile the joint and policy losses of the update, forward and backward (1.15-1.4x
-    faster on CPU, benchmarks/plan_speed.py; about a minute of compiling at the first updates)."""
+    faster on CPU, benchmarks/plan_speed.py; about a minute of compiling at the first updates),
+    and the reward re-fit's full batches (benchmarks/reward_fit_speed.py)."""
 
 
 @dataclass(frozen=True)

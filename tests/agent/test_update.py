@@ -359,3 +359,47 @@ def test_pretraining_learns_the_value_from_the_novelty_alone_until_the_first_lab
     agent.update(buffer)
     assert not agent.pretraining and calls[-1]["novelty_only"] is False
     assert calls[-1]["novelty_weight"] is None
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_the_compiled_reward_refit_fits_what_the_eager_one_does(monkeypatch):
+    """Real runs re-fit the reward's full batches of pairs through one compiled graph (a
+    round's last, smaller batch stays eager); the fitted heads and encoder must match."""
+
+    def refit(compile_update: bool) -> tuple[UBP2Agent, dict, dict[str, int]]:
+        agent, buffer = _agent_and_buffer(compile_update)
+        length = agent.config.query.segment_length
+        for j in range(20, 100):  # 100 labels: one full batch of 64 and one of 36 per pass
+            pair = QueryPair(j, Segment(j * 4, length), Segment(j * 4 + 2, length))
+            agent.labels.add(pair, Answer(j, Choice.FIRST if j % 3 else Choice.SECOND))
+        calls = {"compiled": 0, "eager": 0}
+        fit_loss, eager_loss = agent._fit_pair_loss, agent_module.labelled_pair_loss
+
+        def counted(name, fn):
+            def call(*args, **kwargs):
+                calls[name] += 1
+                return fn(*args, **kwargs)
+
+            return call
+
+        agent._fit_pair_loss = counted("compiled" if compile_update else "eager", fit_loss)
+        monkeypatch.setattr(agent_module, "labelled_pair_loss", counted("eager", eager_loss))
+        agent.config = replace(agent.config, optim=replace(agent.config.optim, reward_epochs=3))
+        metrics = agent.train_reward(buffer)
+        monkeypatch.setattr(agent_module, "labelled_pair_loss", eager_loss)
+        return agent, metrics, calls
+
+    eager, eager_metrics, eager_calls = refit(compile_update=False)
+    compiled, metrics, calls = refit(compile_update=True)
+    assert eager_calls == {"compiled": 0, "eager": 6}
+    assert calls == {"compiled": 3, "eager": 3}  # the full batches compiled, the rest eager
+    assert metrics["reward_epochs"] == eager_metrics["reward_epochs"] == 3
+    assert metrics["reward_train_accuracy"] == pytest.approx(eager_metrics["reward_train_accuracy"])
+    for part in ("_reward", "_encoder"):
+        fitted = torch.cat([p.flatten() for p in getattr(compiled.model, part).parameters()])
+        reference = torch.cat([p.flatten() for p in getattr(eager.model, part).parameters()])
+        initial = torch.cat(
+            [p.flatten() for p in getattr(_agent_and_buffer(False)[0].model, part).parameters()]
+        )
+        assert not torch.allclose(reference, initial)  # the re-fit moved it...
+        assert torch.allclose(fitted, reference, rtol=1e-3, atol=1e-5)  # ...and both alike
