@@ -14,7 +14,6 @@ table gives the median over rounds, with the fastest and slowest in brackets.
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import time
 from dataclasses import replace
@@ -26,6 +25,7 @@ from agent.core.agent import UBP2Agent
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig
 from agent.envs.types import EpisodeContext, OracleFeedback, StepResult
+from agent.machine import cpu_name
 from agent.preferences import Answer, Choice, QueryPair, Segment
 
 OBS, ACT, SNAP = 39, 4, 27
@@ -55,7 +55,7 @@ def labelled_agent(config: AgentConfig, labels: int) -> tuple[UBP2Agent, ReplayB
 def pass_seconds(agent: UBP2Agent, buffer: ReplayBuffer, passes: int) -> float:
     """Median seconds of one pass over all labels."""
     times: list[float] = []
-    last = time.perf_counter()
+    last = 0.0
 
     def lap(_epoch: int, _accuracy: float) -> None:
         nonlocal last
@@ -81,7 +81,7 @@ def main() -> None:
     parser.add_argument("--passes", type=int, default=4, help="timed passes per round")
     parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
-    print(f"CPU: {platform.processor() or platform.machine()}, torch {torch.__version__}")
+    print(f"CPU: {cpu_name()}, torch {torch.__version__}")
     print("| labels | threads | eager s / pass | compiled s / pass | eager / compiled |")
     print("|---:|---:|---|---|---:|")
     base = AgentConfig()
