@@ -29,15 +29,13 @@ from itertools import product
 import numpy as np
 import torch
 from docs_section import write_section
+from synthetic import ACT, OBS, random_buffer, spread
 from torch.utils.flop_counter import FlopCounterMode
 
 from agent.core.agent import UBP2Agent
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig, apply_size
-from agent.envs.types import EpisodeContext, OracleFeedback, StepResult
 from agent.preferences import Answer, Choice, QueryPair, Segment
-
-OBS, ACT, SNAP = 39, 4, 27
 
 
 def matmul_gflops(dtype: torch.dtype, n: int = 1024, repeats: int = 20) -> float:
@@ -51,15 +49,8 @@ def matmul_gflops(dtype: torch.dtype, n: int = 1024, repeats: int = 20) -> float
 
 
 def filled_agent(config: AgentConfig) -> tuple[UBP2Agent, ReplayBuffer]:
-    rng = np.random.default_rng(0)
     agent = UBP2Agent(OBS, ACT, config)
-    buffer = ReplayBuffer(5000, OBS, ACT, SNAP)
-    context = EpisodeContext(0, {})
-    for i in range(4000):
-        result = StepResult(
-            rng.normal(size=OBS), False, 2, np.zeros(SNAP), OracleFeedback(0.0, False)
-        )
-        buffer.add(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), result, i // 250, context)
+    buffer = random_buffer(np.random.default_rng(0), steps=4000, capacity=5000)
     length = config.query.segment_length
     for j in range(200):
         pair = QueryPair(j, Segment(j * 17, length), Segment(j * 17 + 5, length))
@@ -111,14 +102,6 @@ def measure(config: AgentConfig, repeats: int) -> dict[str, float]:
             replace(config, optim=replace(config.optim, compile=False)), repeats
         ),
     }
-
-
-def spread(values: list[float], digits: int = 1) -> str:
-    """'median (min–max)' of per-round figures."""
-    if len(values) == 1:
-        return f"{values[0]:.{digits}f}"
-    lo, mid, hi = min(values), statistics.median(values), max(values)
-    return f"{mid:.{digits}f} ({lo:.{digits}f}–{hi:.{digits}f})"
 
 
 def main() -> None:

@@ -20,15 +20,13 @@ from dataclasses import replace
 
 import numpy as np
 import torch
+from synthetic import ACT, OBS, random_buffer, spread
 
 from agent.core.agent import UBP2Agent
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig
-from agent.envs.types import EpisodeContext, OracleFeedback, StepResult
 from agent.machine import cpu_name
 from agent.preferences import Answer, Choice, QueryPair, Segment
-
-OBS, ACT, SNAP = 39, 4, 27
 
 
 def labelled_agent(config: AgentConfig, labels: int) -> tuple[UBP2Agent, ReplayBuffer]:
@@ -36,13 +34,7 @@ def labelled_agent(config: AgentConfig, labels: int) -> tuple[UBP2Agent, ReplayB
     rng = np.random.default_rng(0)
     agent = UBP2Agent(OBS, ACT, config)
     steps = 10_000
-    buffer = ReplayBuffer(steps + 1, OBS, ACT, SNAP)
-    context = EpisodeContext(0, {})
-    for i in range(steps):
-        result = StepResult(
-            rng.normal(size=OBS), False, 2, np.zeros(SNAP), OracleFeedback(0.0, False)
-        )
-        buffer.add(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), result, i // 250, context)
+    buffer = random_buffer(rng, steps, capacity=steps + 1)
     length = config.query.segment_length
     starts = rng.integers(0, steps - length, size=(labels, 2))
     for j, (a, b) in enumerate(starts):
@@ -69,11 +61,6 @@ def pass_seconds(agent: UBP2Agent, buffer: ReplayBuffer, passes: int) -> float:
     return statistics.median(times)
 
 
-def spread(values: list[float], digits: int = 2) -> str:
-    lo, mid, hi = min(values), statistics.median(values), max(values)
-    return f"{mid:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--labels", nargs="+", type=int, default=[256, 512])
@@ -98,7 +85,8 @@ def main() -> None:
                 eager.append(pass_seconds(*agents[False], passes=args.passes))
                 fast.append(pass_seconds(*agents[True], passes=args.passes))
             ratio = statistics.median(e / c for e, c in zip(eager, fast, strict=True))
-            print(f"| {labels} | {threads} | {spread(eager)} | {spread(fast)} | {ratio:.2f} |")
+            times = f"{spread(eager, 2)} | {spread(fast, 2)}"
+            print(f"| {labels} | {threads} | {times} | {ratio:.2f} |")
 
 
 if __name__ == "__main__":
