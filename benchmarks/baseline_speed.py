@@ -20,25 +20,13 @@ from dataclasses import replace
 
 import numpy as np
 import torch
+from synthetic import ACT, OBS, random_buffer
 
 from agent.baselines import build_baseline
-from agent.core.buffer import ReplayBuffer
 from agent.core.config import apply_method, apply_size, task_defaults
-from agent.envs.types import EpisodeContext, OracleFeedback, StepResult
 from agent.preferences import Answer, Choice, QueryPair, Segment
 
-OBS, ACT, SNAP, EPISODE = 39, 4, 1, 500
-
-
-def random_buffer(size: int, rng: np.random.Generator) -> ReplayBuffer:
-    buffer = ReplayBuffer(size, OBS, ACT, SNAP)
-    context = EpisodeContext(0, {})
-    for i in range(size):
-        result = StepResult(
-            rng.normal(size=OBS), False, 1, np.zeros(SNAP), OracleFeedback(0, False)
-        )
-        buffer.add(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), result, i // EPISODE, context)
-    return buffer
+EPISODE = 500  # steps per episode of the random buffer
 
 
 def median_ms(fn: Callable[[], object], repeats: int) -> float:
@@ -58,7 +46,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
-    buffer = random_buffer(100_000, rng)
+    buffer = random_buffer(rng, 100_000, 100_000, episode=EPISODE, snapshot=1)
     config = apply_size(apply_method(task_defaults("door-close-v3"), "mrn"), args.size)
     config = replace(config, run=replace(config.run, threads=args.threads))
     agent = build_baseline(OBS, ACT, config)

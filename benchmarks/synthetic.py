@@ -13,15 +13,22 @@ OBS, ACT, SNAP = 39, 4, 27  # Meta-World observation, action and simulator-snaps
 EPISODE = 250  # steps per episode of the random buffer
 
 
-def random_buffer(rng: np.random.Generator, steps: int, capacity: int) -> ReplayBuffer:
-    """A buffer of `steps` random transitions in episodes of `EPISODE` steps."""
-    buffer = ReplayBuffer(capacity, OBS, ACT, SNAP)
+def random_buffer(
+    rng: np.random.Generator,
+    steps: int,
+    capacity: int,
+    episode: int = EPISODE,
+    snapshot: int = SNAP,
+) -> ReplayBuffer:
+    """A buffer of `steps` random transitions in episodes of `episode` steps, with zero
+    simulator snapshots of `snapshot` numbers."""
+    buffer = ReplayBuffer(capacity, OBS, ACT, snapshot)
     context = EpisodeContext(0, {})
     for i in range(steps):
         result = StepResult(
-            rng.normal(size=OBS), False, 2, np.zeros(SNAP), OracleFeedback(0.0, False)
+            rng.normal(size=OBS), False, 2, np.zeros(snapshot), OracleFeedback(0.0, False)
         )
-        buffer.add(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), result, i // EPISODE, context)
+        buffer.add(rng.normal(size=OBS), rng.uniform(-1, 1, ACT), result, i // episode, context)
     return buffer
 
 
