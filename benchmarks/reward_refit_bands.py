@@ -9,13 +9,21 @@ and the agreement with the true reward on random held-out pairs of the buffer.
 Variants: `--penalties` (the logit penalty λ; the run's own is the default) and `--extra`
 (that many more labels, each a pair of random segments that start at or after
 `--extra-from-step` env steps, answered by the oracle: what labels asked where the policy went
-after the switch would have taught the reward). The checkpoint's own reward heads come first,
-as the reference. Offline: no environment step is taken, nothing is written.
+after the switch would have taught the reward), `--answers` (the checkpoint's own pairs as the
+teacher answered them, `given`, or answered again by the oracle, `oracle`: what a teacher's
+flipped labels cost the fit) and `--ties` (exact ties as answered, `kept`: the scripted teachers
+say FIRST there, as B-Pref does; or `equal`: what that rule costs the fit), and
+`--reward-epochs` (the most passes of a fit; the run's own is the default). The
+checkpoint's own reward heads come first, as the reference; the labels' agreement with the oracle
+is printed first, over all pairs and over the pairs with both segments in the top tenth of the
+true segment return. Offline: no environment step is taken, nothing is written.
 
     .venv/bin/python benchmarks/reward_refit_bands.py \\
         benchmarks/results/learning/door-close-v3/ubp2-novelty/seed1 --checkpoint \\
         benchmarks/results/learning/door-close-v3/ubp2-novelty/seed1/checkpoints/env0100000 \\
         --penalties 0.1 0.01 0 --extra 0 50 200 --extra-from-step 50000
+    .venv/bin/python benchmarks/reward_refit_bands.py RUN --checkpoint CHECKPOINT \\
+        --answers given oracle --ties kept equal --reward-epochs 10 100
 """
 
 from __future__ import annotations
@@ -64,6 +72,43 @@ def learned_per_step(agent, buffer: ReplayBuffer) -> np.ndarray:
     return torch.cat(out).numpy()
 
 
+def oracle_targets(buffer: ReplayBuffer, labels) -> tuple[np.ndarray, np.ndarray]:
+    """The oracle's target for each labelled pair (1 = second better, 0.5 = tie) and both
+    segments' true returns, shape (M, 2)."""
+    first, second, _, _ = labels.arrays()
+    returns = np.stack(
+        [
+            buffer.oracle_segment_returns(first, labels.length),
+            buffer.oracle_segment_returns(second, labels.length),
+        ],
+        axis=1,
+    )
+    targets = np.where(returns[:, 1] > returns[:, 0], 1.0, 0.0)
+    targets[returns[:, 0] == returns[:, 1]] = 0.5
+    return targets.astype(np.float32), returns
+
+
+def label_agreement(buffer: ReplayBuffer, labels, starts) -> None:
+    """Print how often the labels agree with the oracle, overall and on top-tenth pairs.
+
+    An exact tie has no right answer (the scripted teachers say FIRST, as B-Pref does), so ties
+    are counted apart and left out of the agreement."""
+    oracle, returns = oracle_targets(buffer, labels)
+    given = np.asarray(labels.targets, np.float32)
+    top = np.quantile(buffer.oracle_segment_returns(starts, labels.length), 0.9)
+    both_top = (returns >= top).all(axis=1)
+    tie = returns[:, 0] == returns[:, 1]
+    gap = np.abs(returns[:, 0] - returns[:, 1])
+    for name, mask in (("all pairs", np.ones_like(both_top)), ("both in top tenth", both_top)):
+        ranked = mask & ~tie
+        agree = given[ranked] == oracle[ranked]
+        print(
+            f"labels, {name}: {int(mask.sum())}, of them exact ties {int((mask & tie).sum())}; "
+            f"the rest agree with the oracle {agree.mean() if ranked.any() else float('nan'):.3f}"
+            f", median return gap {np.median(gap[ranked]) if ranked.any() else float('nan'):.1f}"
+        )
+
+
 def heldout_accuracy(learned: np.ndarray, true: np.ndarray, length: int, starts, rng) -> float:
     """Agreement with the oracle on 2,000 random pairs of segments (ties dropped)."""
     pairs = rng.choice(starts, size=(2000, 2))
@@ -83,6 +128,23 @@ def main() -> None:
     parser.add_argument("--penalties", type=float, nargs="+", help="λ values (default: the run's)")
     parser.add_argument("--extra", type=int, nargs="+", default=[0], help="extra oracle labels")
     parser.add_argument("--extra-from-step", type=int, default=0, help="env step they start at")
+    parser.add_argument(
+        "--answers",
+        nargs="+",
+        choices=["given", "oracle"],
+        default=["given"],
+        help="the checkpoint's labels as the teacher gave them, or answered again by the oracle",
+    )
+    parser.add_argument(
+        "--ties",
+        nargs="+",
+        choices=["kept", "equal"],
+        default=["kept"],
+        help="exact ties as answered (the oracle teacher's FIRST for --answers oracle), or EQUAL",
+    )
+    parser.add_argument(
+        "--reward-epochs", type=int, nargs="+", help="most passes per fit (default: the run's)"
+    )
     parser.add_argument("--bands", type=float, nargs="+", default=[0, 1, 2, 4, 6, 8, 10])
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -91,6 +153,7 @@ def main() -> None:
     base = AgentConfig.from_dict(json.loads((args.run / "config.json").read_text()))
     base = replace(base, model=replace(base.model, bf16=False))
     penalties = args.penalties or [base.optim.reward_logit_penalty]
+    most_passes = args.reward_epochs or [base.optim.reward_epochs]
     repeat = base.run.action_repeat
     reference, buffer = load_checkpoint(folder, base)
     weights = torch.load(folder / "agent.pt", weights_only=False)
@@ -104,7 +167,7 @@ def main() -> None:
         f"{len(reference.labels)} labels, {n} steps; steps per band: "
         + " ".join(str(int(m.sum())) for _, _, m in masks)
     )
-    print(f"{'variant':28s}  {head}  held-out accuracy")
+    print(f"{'variant':44s}  {head}  held-out accuracy")
 
     def report(name: str, agent) -> None:
         learned = learned_per_step(agent, buffer)
@@ -112,30 +175,50 @@ def main() -> None:
             f"{learned[m].mean():7.3f}" if m.any() else f"{'-':>7}" for _, _, m in masks
         )
         acc = heldout_accuracy(learned, true, length, starts, np.random.default_rng(args.seed))
-        print(f"{name:28s}  {cells}  {acc:.3f}", flush=True)
+        print(f"{name:44s}  {cells}  {acc:.3f}", flush=True)
 
+    label_agreement(buffer, reference.labels, starts)
     report("checkpoint's own heads", reference)
     obs_dim, action_dim = buffer.obs.shape[1], buffer.actions.shape[1]
     fresh_heads = build_agent(obs_dim, action_dim, base)
     fresh_heads = fresh_heads.model._reward.state_dict()
-    for extra in args.extra:
-        for penalty in penalties:
-            config = replace(
-                base,
-                optim=replace(
-                    base.optim, reward_logit_penalty=penalty, reward_trains_encoder=False
-                ),
-            )
-            agent = build_agent(obs_dim, action_dim, config)  # buffer and weights read once
-            agent.load_state_dict(weights)
-            agent.model._reward.load_state_dict(fresh_heads)
-            rng = np.random.default_rng(args.seed + 1)
-            for pair, answer in oracle_pairs(
-                buffer, length, extra, args.extra_from_step // repeat, rng
-            ):
-                agent.labels.add(pair, answer)
-            fit = agent.train_reward(buffer)
-            report(f"λ={penalty:g} +{extra} labels ({fit['reward_epochs']} passes)", agent)
+    variants = [
+        (a, t, e, p, n)
+        for a in args.answers
+        for t in args.ties
+        for e in args.extra
+        for p in penalties
+        for n in most_passes
+    ]
+    for answers, ties, extra, penalty, passes in variants:
+        config = replace(
+            base,
+            optim=replace(
+                base.optim,
+                reward_logit_penalty=penalty,
+                reward_trains_encoder=False,
+                reward_epochs=passes,
+            ),
+        )
+        agent = build_agent(obs_dim, action_dim, config)  # buffer and weights read once
+        agent.load_state_dict(weights)
+        agent.model._reward.load_state_dict(fresh_heads)
+        if (answers, ties) != ("given", "kept"):
+            oracle, returns = oracle_targets(buffer, agent.labels)
+            tie = returns[:, 0] == returns[:, 1]
+            targets = oracle if answers == "oracle" else np.asarray(agent.labels.targets)
+            targets = np.where(tie, 0.5 if ties == "equal" else 0.0, targets)  # 0.0: FIRST
+            state = agent.labels.state_dict()
+            state["targets"] = targets.tolist()
+            agent.labels.load_state_dict(state)
+        rng = np.random.default_rng(args.seed + 1)
+        for pair, answer in oracle_pairs(
+            buffer, length, extra, args.extra_from_step // repeat, rng
+        ):
+            agent.labels.add(pair, answer)
+        fit = agent.train_reward(buffer)
+        name = f"{answers}, ties {ties}, λ={penalty:g} +{extra} ({fit['reward_epochs']} passes)"
+        report(name, agent)
 
 
 if __name__ == "__main__":
