@@ -6,17 +6,17 @@ trainer fits after a round (`UBP2Agent.train_reward`), then prints the ensemble-
 reward per step in each band of true reward per env step (`--bands`), over the whole buffer,
 and the agreement with the true reward on random held-out pairs of the buffer.
 
-Variants: `--penalties` (the logit penalty λ; the run's own is the default) and `--extra`
+Variants: `--penalties` (the logit penalty λ; the run's own is the default), `--extra`
 (that many more labels, each a pair of random segments that start at or after
 `--extra-from-step` env steps, answered by the oracle: what labels asked where the policy went
 after the switch would have taught the reward), `--answers` (the checkpoint's own pairs as the
 teacher answered them, `given`, or answered again by the oracle, `oracle`: what a teacher's
-flipped labels cost the fit) and `--ties` (exact ties as answered, `kept`: the scripted teachers
-say FIRST there, as B-Pref does; or `equal`: what that rule costs the fit), and
-`--reward-epochs` (the most passes of a fit; the run's own is the default). The
-checkpoint's own reward heads come first, as the reference; the labels' agreement with the oracle
+flipped labels cost the fit), `--ties` (exact ties as answered, `kept`: the scripted teachers
+say FIRST there, as B-Pref does; or `equal`: what that rule costs the fit) and `--reward-epochs`
+(the most passes of a fit; the run's own is the default). The labels' agreement with the oracle
 is printed first, over all pairs and over the pairs with both segments in the top tenth of the
-true segment return. Offline: no environment step is taken, nothing is written.
+true segment return, then the checkpoint's own reward heads, as the reference. Offline: no
+environment step is taken, nothing is written.
 
     .venv/bin/python benchmarks/reward_refit_bands.py \\
         benchmarks/results/learning/door-close-v3/ubp2-novelty/seed1 --checkpoint \\
