@@ -88,12 +88,13 @@ def oracle_targets(buffer: ReplayBuffer, labels) -> tuple[np.ndarray, np.ndarray
     return targets.astype(np.float32), returns
 
 
-def label_agreement(buffer: ReplayBuffer, labels, starts) -> None:
+def label_agreement(
+    buffer: ReplayBuffer, labels, starts, oracle: np.ndarray, returns: np.ndarray
+) -> None:
     """Print how often the labels agree with the oracle, overall and on top-tenth pairs.
 
     An exact tie has no right answer (the scripted teachers say FIRST, as B-Pref does), so ties
-    are counted apart and left out of the agreement."""
-    oracle, returns = oracle_targets(buffer, labels)
+    are counted apart and left out of the agreement. `oracle`, `returns`: `oracle_targets`."""
     given = np.asarray(labels.targets, np.float32)
     top = np.quantile(buffer.oracle_segment_returns(starts, labels.length), 0.9)
     both_top = (returns >= top).all(axis=1)
@@ -177,7 +178,9 @@ def main() -> None:
         acc = heldout_accuracy(learned, true, length, starts, np.random.default_rng(args.seed))
         print(f"{name:44s}  {cells}  {acc:.3f}", flush=True)
 
-    label_agreement(buffer, reference.labels, starts)
+    oracle, returns = oracle_targets(buffer, reference.labels)  # the same labels every variant
+    tie = returns[:, 0] == returns[:, 1]
+    label_agreement(buffer, reference.labels, starts, oracle, returns)
     report("checkpoint's own heads", reference)
     obs_dim, action_dim = buffer.obs.shape[1], buffer.actions.shape[1]
     fresh_heads = build_agent(obs_dim, action_dim, base)
@@ -204,8 +207,6 @@ def main() -> None:
         agent.load_state_dict(weights)
         agent.model._reward.load_state_dict(fresh_heads)
         if (answers, ties) != ("given", "kept"):
-            oracle, returns = oracle_targets(buffer, agent.labels)
-            tie = returns[:, 0] == returns[:, 1]
             targets = oracle if answers == "oracle" else np.asarray(agent.labels.targets)
             targets = np.where(tie, 0.5 if ties == "equal" else 0.0, targets)  # 0.0: FIRST
             state = agent.labels.state_dict()
