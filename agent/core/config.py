@@ -431,6 +431,11 @@ TOP_PAIRS = 0.5
 """Share of `ubp2-top`'s candidate pairs drawn from the top of the predicted return (both
 segments): half, so that the other half still ranks the rest of the buffer."""
 
+SHORT_REWARD_EPOCHS = 10
+"""Most reward-fit passes per round in `ubp2-top-fit10`: the baselines' (B-Pref's Meta-World). A
+teacher that errs keeps the fit under its 97% stop, so UBP2's 100 passes fit the wrong labels
+(door-close, ε-mistake: held-out accuracy 0.79 after 10 passes, 0.70 after 100; Session 41)."""
+
 PRETRAIN_NOVELTY_COEF = 1.0
 """β_n of the `ubp2-pretrain` preset: the novelty is the TD target's only reward until the first
 labels, so its weight sets only the value's scale; 1 puts a step's novelty (about 1 on average)
@@ -458,6 +463,8 @@ METHOD_PRESETS: dict[str, str] = {
     "ubp2-top": "UBP2 with half its candidate query pairs drawn from the top tenth of the "
     "predicted return, both segments, so labels rank the best behaviour found against itself "
     "(an experiment, docs/benchmarks.md Session 36)",
+    "ubp2-top-fit10": "ubp2-top with at most 10 reward-fit passes per query round (the "
+    "baselines' count) instead of 100 (an experiment, docs/benchmarks.md Session 42)",
     **BASELINE_PRESETS,
 }
 
@@ -498,8 +505,10 @@ def apply_method(
         optim = replace(optim, novelty_coef=PRETRAIN_NOVELTY_COEF, novelty_schedule="pretrain")
         config = _pretraining_schedule(config, given)
         query = config.query
-    elif method == "ubp2-top":
+    elif method in ("ubp2-top", "ubp2-top-fit10"):
         query = replace(query, top_pairs=TOP_PAIRS)
+        if method == "ubp2-top-fit10":
+            optim = replace(optim, reward_epochs=SHORT_REWARD_EPOCHS)
     elif method in BASELINE_PRESETS:
         config = _baseline_schedule(config, given)
         query = replace(config.query, method="disagreement")

@@ -193,6 +193,9 @@ def test_reward_epochs_reach_every_method():
     assert config("--method", "pebble").baseline.reward_epochs == 10
     assert config("--reward-epochs", "7").optim.reward_epochs == 7
     assert config("--method", "rune", "--reward-epochs", "3").baseline.reward_epochs == 3
+    assert config("--method", "ubp2-top-fit10").optim.reward_epochs == 10
+    # a flag wins over the preset
+    assert config("--method", "ubp2-top-fit10", "--reward-epochs", "4").optim.reward_epochs == 4
     with pytest.raises(ConfigError, match="reward epochs"):
         config("--reward-epochs", "0")
 

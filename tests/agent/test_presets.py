@@ -37,6 +37,7 @@ def _diff(a: AgentConfig, b: AgentConfig) -> dict:
         ("half-budget", {"query.budget": 250, "query.queries_per_round": 25}),
         ("ubp2-novelty", {"optim.novelty_coef": 0.1}),
         ("ubp2-top", {"query.top_pairs": 0.5}),
+        ("ubp2-top-fit10", {"query.top_pairs": 0.5, "optim.reward_epochs": 10}),
         (
             "ubp2-pretrain",
             {
