@@ -432,9 +432,10 @@ TOP_PAIRS = 0.5
 segments): half, so that the other half still ranks the rest of the buffer."""
 
 SHORT_REWARD_EPOCHS = 10
-"""Most reward-fit passes per round in `ubp2-top-fit10`: the baselines' (B-Pref's Meta-World). A
-teacher that errs keeps the fit under its 97% stop, so UBP2's 100 passes fit the wrong labels
-(door-close, ε-mistake: held-out accuracy 0.79 after 10 passes, 0.70 after 100; Session 41)."""
+"""Most reward-fit passes per round in `ubp2-top-fit10`: the baselines' bound (B-Pref's Meta-World
+scripts). A teacher that errs keeps the fit under its 97% stop, so UBP2's 100 passes fit the
+wrong labels (door-close, ε-mistake: held-out accuracy 0.79 after 10 passes of an offline re-fit,
+0.70 after 100, Session 41; seed 0 ends at 1.00 with 10 and at 0.67 with 100, Session 42)."""
 
 PRETRAIN_NOVELTY_COEF = 1.0
 """β_n of the `ubp2-pretrain` preset: the novelty is the TD target's only reward until the first
