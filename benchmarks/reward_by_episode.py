@@ -8,7 +8,8 @@ of true reward per env step (`--bands`), with how many labelled segments reach e
 Used in `docs/benchmarks.md` to tell a reward model that ranks the buffer's episodes from one
 that has saturated at the tanh ceiling on them, and to ask whether a reward model ranks the
 rare high-reward steps (a door opening) above the common plateau below them (the hand on the
-handle). Works for UBP2/MBP runs and for the PEBBLE/RUNE/MRN baselines.
+handle). Works for UBP2/MBP runs and for the PEBBLE/RUNE/MRN baselines; with
+`--reward-after-switch frozen` it reads the reward copied at the switch, the one the TD target uses.
 
     .venv/bin/python benchmarks/reward_by_episode.py \\
         benchmarks/results/learning/door-close-v3/mbp/seed2 --checkpoint \\
@@ -68,7 +69,11 @@ def main() -> None:
     obs, actions = torch.as_tensor(buffer.obs[:n]), torch.as_tensor(buffer.actions[:n])
     with torch.no_grad():
         if hasattr(agent, "model"):  # UBP2, MBP: the reward heads on the latent
-            learned = agent.model.reward(agent.model.encode(obs), actions).float().numpy()
+            # the reward the TD target uses: the copy taken at the switch when there is one
+            model = agent.frozen_reward if agent.frozen_reward is not None else agent.model
+            learned = model.reward(model.encode(obs), actions).float().numpy()
+            if agent.frozen_reward is not None:
+                print("reward: the encoder and reward heads frozen at the budget switch")
         else:  # the model-free baselines' reward ensemble on raw observations
             learned = agent.reward_model(obs, actions).float().numpy()
     first, second, _, _ = agent.labels.arrays()
