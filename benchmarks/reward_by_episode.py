@@ -4,7 +4,8 @@ Loads a checkpoint (model and buffer) and prints, per episode: the true reward p
 ensemble-mean learned reward per step, the std over reward members (averaged over steps),
 how many labelled segments start in it, and whether it succeeded; then the correlation of
 true and learned reward over all steps, and the mean learned reward of the steps in each band
-of true reward per env step (`--bands`), with how many labelled segments reach each band.
+of true reward per env step (`--bands`), with how many labelled segments reach each band;
+`--split-env-step N` adds that table for the steps before env step N and for those after.
 Used in `docs/benchmarks.md` to tell a reward model that ranks the buffer's episodes from one
 that has saturated at the tanh ceiling on them, and to ask whether a reward model ranks the
 rare high-reward steps (a door opening) above the common plateau below them (the hand on the
@@ -33,6 +34,8 @@ from agent.train import build_agent
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.branch_compare import band_masks
 
+BAND_HEADER = "true reward/env step  steps  learned/step  member std  labelled segments reaching it"
+
 
 def load_checkpoint(folder: Path, config: AgentConfig):
     """The agent (built for `config`, with the checkpoint's weights) and replay buffer of a
@@ -57,6 +60,12 @@ def main() -> None:
         nargs="+",
         default=[0, 1, 2, 4, 8, 10],
         help="edges of the true-reward bands, per env step (Meta-World: 0 to 10)",
+    )
+    parser.add_argument(
+        "--split-env-step",
+        type=int,
+        help="also give the band table for the buffer's steps before this env step and for "
+        "those from it on (what the learned reward pays for what the agent added later)",
     )
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -99,13 +108,24 @@ def main() -> None:
     per_env_step = true / config.run.action_repeat
     starts = np.concatenate([first, second])
     segment_peak = np.array([per_env_step[s : s + agent.labels.length].max() for s in starts])
-    print("true reward/env step  steps  learned/step  member std  labelled segments reaching it")
-    for low, high, mask in band_masks(per_env_step, args.bands):
-        mean = f"{learned[:, mask].mean():12.3f}" if mask.any() else f"{'-':>12}"
-        std = f"{learned[:, mask].std(0).mean():10.3f}" if mask.any() else f"{'-':>10}"
-        reaching = int((segment_peak >= low).sum())
-        band = f"[{low:5.2f}, {high:5.2f}{']' if high == args.bands[-1] else ')'}"
-        print(f"{band:20s}  {mask.sum():5d}  {mean}  {std}  {reaching:8d}")
+    parts = [("all steps", np.ones(n, dtype=bool))]
+    if args.split_env_step is not None:
+        before = np.arange(n) < args.split_env_step // config.run.action_repeat
+        parts += [
+            (f"steps before env step {args.split_env_step}", before),
+            (f"steps from env step {args.split_env_step} on", ~before),
+        ]
+    for title, part in parts:
+        if len(parts) > 1:
+            print(title)
+        print(BAND_HEADER)
+        for low, high, band_mask in band_masks(per_env_step, args.bands):
+            mask = band_mask & part
+            mean = f"{learned[:, mask].mean():12.3f}" if mask.any() else f"{'-':>12}"
+            std = f"{learned[:, mask].std(0).mean():10.3f}" if mask.any() else f"{'-':>10}"
+            reaching = int((segment_peak >= low).sum())
+            band = f"[{low:5.2f}, {high:5.2f}{']' if high == args.bands[-1] else ')'}"
+            print(f"{band:20s}  {mask.sum():5d}  {mean}  {std}  {reaching:8d}")
 
 
 if __name__ == "__main__":
