@@ -78,11 +78,11 @@ def main() -> None:
     obs, actions = torch.as_tensor(buffer.obs[:n]), torch.as_tensor(buffer.actions[:n])
     with torch.no_grad():
         if hasattr(agent, "model"):  # UBP2, MBP: the reward heads on the latent
-            # the reward the TD target uses: the copy taken at the switch when there is one
-            model = agent.frozen_reward if agent.frozen_reward is not None else agent.model
-            learned = model.reward(model.encode(obs), actions).float().numpy()
+            model = agent.model  # the reward the TD target uses: the switch's copy if any
             if agent.frozen_reward is not None:
+                model = agent.frozen_reward
                 print("reward: the encoder and reward heads frozen at the budget switch")
+            learned = model.reward(model.encode(obs), actions).float().numpy()
         else:  # the model-free baselines' reward ensemble on raw observations
             learned = agent.reward_model(obs, actions).float().numpy()
     first, second, _, _ = agent.labels.arrays()
