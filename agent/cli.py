@@ -125,6 +125,12 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         "bound, not a preference learner)",
     )
     ablations.add_argument(
+        "--reward-pessimism",
+        type=float,
+        help="κ_p: once the budget is spent, the TD reward is the reward members' mean minus "
+        "κ_p times their std (UBP2/MBP; default 0: the mean)",
+    )
+    ablations.add_argument(
         "--novelty-coef",
         type=float,
         help="β_n of a k-NN state-novelty reward in the TD target while planning, faded with "
@@ -279,6 +285,8 @@ def _train_config(args: argparse.Namespace):
         optim = replace(optim, reward_after_switch=args.reward_after_switch)
     if args.reward_logit_penalty is not None:
         optim = replace(optim, reward_logit_penalty=args.reward_logit_penalty)
+    if args.reward_pessimism is not None:
+        optim = replace(optim, reward_pessimism=args.reward_pessimism)
     if args.novelty_coef is not None:
         optim = replace(optim, novelty_coef=args.novelty_coef)
     if args.policy_target_entropy is not None:

@@ -22,7 +22,7 @@ from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig, OptimConfig, native_bf16
 from agent.core.planner import OptimisticMPPI
 from agent.core.reward_learning import LabelledPairs, bradley_terry_loss
-from agent.core.uncertainty import knn_state_entropy
+from agent.core.uncertainty import knn_state_entropy, member_std
 from agent.core.world_model import WorldModel
 from agent.preferences import QueryPair
 
@@ -125,6 +125,7 @@ def joint_loss(
     novelty_weight: torch.Tensor | None = None,
     true_reward: torch.Tensor | None = None,
     novelty_only: bool = False,
+    pessimism: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """The world model's joint loss on sequences obs (H+1, B, D), actions (H, B, A): latent
     consistency of every dynamics member, TD of every Q member on the ensemble-mean predicted
@@ -135,6 +136,8 @@ def joint_loss(
     `novelty_weight` (a 0-dim tensor, so a compiled graph takes every value), when given, adds
     that times each step's state novelty to the TD target's reward (`state_novelty`);
     `novelty_only` makes that the whole reward (pre-training, before any label).
+    `pessimism` (a 0-dim tensor), when given, subtracts that times the reward members' std
+    from their mean (after the budget switch, `reward_pessimism`).
     `true_reward` (H, B), when given, is the TD target's reward instead of any model's (the
     oracle-reward diagnostic). Returns the total, its parts (3,), the rolled-out latents
     (H+1, B, L) and the pairs' member returns, both detached. A pure function of tensors, so
@@ -163,6 +166,8 @@ def joint_loss(
             member_rewards = reward_model.reward(frozen_z, flat_a)
         member_rewards = member_rewards.float()
         reward = member_rewards.mean(0) if true_reward is None else true_reward.reshape(-1)
+        if pessimism is not None:
+            reward = reward - pessimism * member_std(member_rewards)
         if novelty_only:
             reward = torch.zeros_like(reward)
         if novelty_weight is not None:
@@ -259,6 +264,9 @@ class UBP2Agent:
         self.frozen_reward: WorldModel | None = None
         """With `reward_after_switch='frozen'`: the encoder and reward heads as they were at
         the budget switch (`freeze_reward`), for the TD target and `reward_accuracy`."""
+        self.switched = False
+        """Whether the budget is spent (`freeze_reward` sets it): from then on the TD target's
+        reward is lowered by `reward_pessimism` times the members' std."""
         self.oracle_reward = False
         """With `reward_after_switch='oracle'`, from the switch on: the TD target's reward is
         the buffer's true reward (a diagnostic upper bound; `freeze_reward` sets it)."""
@@ -316,6 +324,11 @@ class UBP2Agent:
             return torch.tensor(o.novelty_coef) if self.pretraining else None
         return torch.tensor(o.novelty_coef * self.tuner.budget_left) if o.novelty_coef > 0 else None
 
+    def _pessimism(self) -> torch.Tensor | None:
+        """κ_p as a tensor from the switch on, None (the plain mean) before it or when 0."""
+        kappa = self.config.optim.reward_pessimism
+        return torch.tensor(kappa) if self.switched and kappa > 0 else None
+
     def freeze_reward(self) -> None:
         """The trainer's news that the budget is spent (also after resuming past it): with
         `reward_after_switch='frozen'`, keep the reward from now on as it is now; with
@@ -324,6 +337,7 @@ class UBP2Agent:
         if after == "frozen" and self.frozen_reward is None:
             self.frozen_reward = copy.deepcopy(self.model).requires_grad_(False)
         self.oracle_reward = after == "oracle"
+        self.switched = True
 
     def eval_action(self, obs: np.ndarray, planning: bool) -> np.ndarray:
         """What evaluation episodes do: plan with every β = 0 and no noise while the agent
@@ -405,6 +419,7 @@ class UBP2Agent:
                 novelty_weight=self._novelty_weight(),
                 true_reward=true_reward,
                 novelty_only=self.pretraining,
+                pessimism=self._pessimism(),
             )
         self.optim.zero_grad(set_to_none=True)
         total.backward()

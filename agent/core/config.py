@@ -214,6 +214,12 @@ class OptimConfig:
     'oracle', a diagnostic and never a result: the task's true reward from the replay buffer
     (times `oracle_reward_scale`), which no preference learner has; it bounds from above what
     the agent's value and policy learning could make of its buffer after the switch."""
+    reward_pessimism: float = 0.0
+    """κ_p: once the budget is spent, the TD target's reward is the reward members' mean minus
+    κ_p times their std (unbiased, over members), so the states π reaches that no label covers,
+    where the members disagree, pay less than those the labels ranked. An experiment against π
+    leaving the states its labels covered after the switch (door-close, ε-mistake seed 1,
+    docs/benchmarks.md Session 44); 0 (the default) keeps the mean. Not with 'oracle'."""
     oracle_reward_scale: float = 0.05
     """With `reward_after_switch='oracle'`: the true reward of an agent step is multiplied by
     this. Meta-World pays at most 10 per env step, so with action repeat 2 the default puts an
@@ -360,6 +366,13 @@ class AgentConfig:
             raise ConfigError(f"the top quantile must be in (0, 1], got {self.query.top_quantile}")
         if self.optim.reward_logit_penalty < 0:
             raise ConfigError("the reward logit penalty must be >= 0")
+        if self.optim.reward_pessimism < 0:
+            raise ConfigError("the reward pessimism must be >= 0")
+        if self.optim.reward_pessimism and self.optim.reward_after_switch == "oracle":
+            raise ConfigError(
+                "the reward pessimism lowers a learned reward; --reward-after-switch oracle "
+                "has none"
+            )
         if self.optim.novelty_coef < 0:
             raise ConfigError("the novelty coefficient must be >= 0")
         if self.optim.novelty_k < 1:

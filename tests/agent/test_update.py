@@ -14,6 +14,7 @@ from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig, apply_size
 from agent.core.world_model import WorldModel
 from agent.envs.types import EpisodeContext, OracleFeedback, StepResult
+from agent.errors import ConfigError
 from agent.preferences import Answer, Choice, QueryPair, Segment
 
 OBS, ACT, SNAP = 6, 2, 3
@@ -235,6 +236,46 @@ def test_the_oracle_diagnostic_takes_the_td_reward_from_the_buffer_only_after_th
     assert given[0] is None
     assert given[1].shape == (3, o.batch_size) and given[1].max() > 0  # the buffer's, scaled
     assert set(given[1].flatten().tolist()) <= {0.5 * r for r in range(7)}
+
+
+def test_reward_pessimism_lowers_the_td_reward_by_the_members_std_only_after_the_switch():
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    o = replace(agent.config.optim, reward_pessimism=2.0)
+    agent.config = replace(agent.config, optim=o)
+    obs, actions = (
+        torch.as_tensor(x) for x in buffer.sample_sequences(16, 3, np.random.default_rng(1))
+    )
+
+    def value_loss(**kwargs):
+        torch.manual_seed(0)  # the same policy noise in the target each time
+        args = (agent.model, obs, actions, torch.tensor([0, 2]), o, 3)
+        return agent_module.joint_loss(*args, **kwargs)[1][1]
+
+    with torch.no_grad():
+        flat = torch.cat([agent.model.encode(obs[0])[None], agent.model.encode(obs[1:-1])])
+        members = agent.model.reward(flat.reshape(-1, flat.shape[-1]), actions.reshape(-1, ACT))
+        members = members.float()
+    spread = members.std(0)
+    assert spread.min() > 0  # the members disagree, so the term moves every step's reward
+    lowered = (members.mean(0) - 2.0 * spread).view(3, 16)
+    assert torch.allclose(value_loss(pessimism=torch.tensor(2.0)), value_loss(true_reward=lowered))
+    assert not torch.allclose(value_loss(pessimism=torch.tensor(2.0)), value_loss())
+
+    given = []
+
+    def spy(*args, **kwargs):
+        given.append(kwargs["pessimism"])
+        return agent_module.joint_loss(*args, **kwargs)
+
+    agent._joint_loss = spy
+    agent.update(buffer)  # planning: the plain mean
+    agent.freeze_reward()  # the switch
+    agent.update(buffer)
+    assert given[0] is None and float(given[1]) == 2.0
+    with pytest.raises(ConfigError, match="pessimism must be >= 0"):
+        replace(agent.config, optim=replace(o, reward_pessimism=-1.0)).validate()
+    with pytest.raises(ConfigError, match="oracle"):
+        replace(agent.config, optim=replace(o, reward_after_switch="oracle")).validate()
 
 
 def test_a_target_entropy_learns_alpha_towards_it_and_a_checkpoint_keeps_alpha():
