@@ -201,6 +201,31 @@ def test_a_reward_frozen_at_the_switch_gives_the_td_reward_and_survives_updates_
     assert torch.equal(resumed.segment_returns(buffer, starts, 10), at_switch)
 
 
+def _member_rewards(agent, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """The live reward members on the TD target's steps of sequences obs (H+1, B, D):
+    (K_r, H * B), as `joint_loss` computes them."""
+    with torch.no_grad():
+        flat = torch.cat([agent.model.encode(obs[0])[None], agent.model.encode(obs[1:-1])])
+        members = agent.model.reward(flat.reshape(-1, flat.shape[-1]), actions.reshape(-1, ACT))
+    return members.float()
+
+
+def _given_while_planning_and_after_the_switch(agent, buffer, name: str) -> list:
+    """What `agent.update` passes `joint_loss` as `name` in one update before the budget switch
+    and in one after it."""
+    given = []
+
+    def spy(*args, **kwargs):
+        given.append(kwargs[name])
+        return agent_module.joint_loss(*args, **kwargs)
+
+    agent._joint_loss = spy
+    agent.update(buffer)
+    agent.freeze_reward()  # the switch
+    agent.update(buffer)
+    return given
+
+
 def test_the_oracle_diagnostic_takes_the_td_reward_from_the_buffer_only_after_the_switch():
     agent, buffer = _agent_and_buffer(compile_update=False)
     buffer._oracle_rewards[:500] = np.arange(500) % 7  # true rewards the model cannot guess
@@ -217,23 +242,12 @@ def test_the_oracle_diagnostic_takes_the_td_reward_from_the_buffer_only_after_th
         args = (agent.model, obs, actions, torch.tensor([0, 2]), o, 3)
         return agent_module.joint_loss(*args, true_reward=true_reward)[1][1]
 
-    with torch.no_grad():  # the live reward given as the "true" one changes nothing
-        flat = torch.cat([agent.model.encode(obs[0])[None], agent.model.encode(obs[1:-1])])
-        live_reward = agent.model.reward(flat.reshape(-1, flat.shape[-1]), actions.reshape(-1, ACT))
-    assert torch.allclose(value_loss(live_reward.float().mean(0).view(3, 16)), value_loss())
+    live_reward = _member_rewards(agent, obs, actions).mean(0)  # given as "true": no change
+    assert torch.allclose(value_loss(live_reward.view(3, 16)), value_loss())
     assert not torch.allclose(value_loss(true * 0.5), value_loss())
 
-    given = []
-
-    def spy(*args, **kwargs):
-        given.append(kwargs["true_reward"])
-        return agent_module.joint_loss(*args, **kwargs)
-
-    agent._joint_loss = spy
-    agent.update(buffer)  # planning: the learned reward
-    agent.freeze_reward()  # the switch
-    agent.update(buffer)
-    assert given[0] is None
+    given = _given_while_planning_and_after_the_switch(agent, buffer, "true_reward")
+    assert given[0] is None  # planning: the learned reward
     assert given[1].shape == (3, o.batch_size) and given[1].max() > 0  # the buffer's, scaled
     assert set(given[1].flatten().tolist()) <= {0.5 * r for r in range(7)}
 
@@ -251,27 +265,15 @@ def test_reward_pessimism_lowers_the_td_reward_by_the_members_std_only_after_the
         args = (agent.model, obs, actions, torch.tensor([0, 2]), o, 3)
         return agent_module.joint_loss(*args, **kwargs)[1][1]
 
-    with torch.no_grad():
-        flat = torch.cat([agent.model.encode(obs[0])[None], agent.model.encode(obs[1:-1])])
-        members = agent.model.reward(flat.reshape(-1, flat.shape[-1]), actions.reshape(-1, ACT))
-        members = members.float()
+    members = _member_rewards(agent, obs, actions)
     spread = members.std(0)
     assert spread.min() > 0  # the members disagree, so the term moves every step's reward
     lowered = (members.mean(0) - 2.0 * spread).view(3, 16)
     assert torch.allclose(value_loss(pessimism=torch.tensor(2.0)), value_loss(true_reward=lowered))
     assert not torch.allclose(value_loss(pessimism=torch.tensor(2.0)), value_loss())
 
-    given = []
-
-    def spy(*args, **kwargs):
-        given.append(kwargs["pessimism"])
-        return agent_module.joint_loss(*args, **kwargs)
-
-    agent._joint_loss = spy
-    agent.update(buffer)  # planning: the plain mean
-    agent.freeze_reward()  # the switch
-    agent.update(buffer)
-    assert given[0] is None and float(given[1]) == 2.0
+    given = _given_while_planning_and_after_the_switch(agent, buffer, "pessimism")
+    assert given[0] is None and float(given[1]) == 2.0  # planning: the plain mean
     with pytest.raises(ConfigError, match="pessimism must be >= 0"):
         replace(agent.config, optim=replace(o, reward_pessimism=-1.0)).validate()
     with pytest.raises(ConfigError, match="oracle"):
