@@ -368,6 +368,10 @@ class AgentConfig:
             raise ConfigError("the reward logit penalty must be >= 0")
         if self.optim.reward_pessimism < 0:
             raise ConfigError("the reward pessimism must be >= 0")
+        if self.optim.reward_pessimism and self.method in BASELINE_PRESETS:
+            raise ConfigError(
+                f"the reward pessimism acts on UBP2/MBP's value target; {self.method} has none"
+            )
         if self.optim.reward_pessimism and self.optim.reward_after_switch == "oracle":
             raise ConfigError(
                 "the reward pessimism lowers a learned reward; --reward-after-switch oracle "

@@ -276,6 +276,8 @@ def test_reward_pessimism_lowers_the_td_reward_by_the_members_std_only_after_the
     assert given[0] is None and float(given[1]) == 2.0  # planning: the plain mean
     with pytest.raises(ConfigError, match="pessimism must be >= 0"):
         replace(agent.config, optim=replace(o, reward_pessimism=-1.0)).validate()
+    with pytest.raises(ConfigError, match="pebble has none"):
+        replace(agent.config, method="pebble").validate()
     with pytest.raises(ConfigError, match="oracle"):
         replace(agent.config, optim=replace(o, reward_after_switch="oracle")).validate()
 
