@@ -101,6 +101,8 @@ class LoopState:
     """The first query id of each round asked (to retire pairs left unanswered too long)."""
     unfitted_labels: int = 0
     """Labels from a remote source added since the reward was last fitted (`_learn_from`)."""
+    next_refit_env_step: int | None = None
+    """With `reward_after_switch='refit'`: when the TD target's reward is next fitted anew."""
 
 
 ProgressCallback = Callable[[dict], None]
@@ -363,6 +365,7 @@ class Trainer:
                     losses.append(agent.update(self.buffer))
                     update_ms.append((time.perf_counter() - t0) * 1000)
             self._ask_and_learn(select=not self._remote)
+            self._refit_if_due()
             obs = result.obs
             if result.truncated or s.env_step >= r.env_steps:
                 break
@@ -443,8 +446,31 @@ class Trainer:
         return asked
 
     def _freeze_reward(self) -> None:
-        if hasattr(self.agent, "freeze_reward"):  # UBP2/MBP; the baselines' reward is on (s, a)
-            self.agent.freeze_reward()
+        if not hasattr(self.agent, "freeze_reward"):  # the baselines' reward is on (s, a)
+            return
+        self.agent.freeze_reward()
+        s = self.state
+        if self.config.optim.reward_after_switch == "refit":
+            if self.agent.frozen_reward is None:  # not one resumed with the checkpoint
+                self._refit_frozen_reward()
+            if s.next_refit_env_step is None:
+                s.next_refit_env_step = s.env_step + self.config.query.round_every_env_steps
+
+    def _refit_if_due(self) -> None:
+        """With `reward_after_switch='refit'`, past the switch: the TD target's reward fitted
+        anew on the current encoder every `round_every_env_steps`."""
+        s = self.state
+        due = s.next_refit_env_step is not None and s.env_step >= s.next_refit_env_step
+        if due and not s.planning and s.env_step < self.config.run.env_steps:
+            self._refit_frozen_reward()
+            s.next_refit_env_step += self.config.query.round_every_env_steps
+
+    def _refit_frozen_reward(self) -> None:
+        with self._timed("reward_fit"):
+            metrics = self.agent.refit_frozen_reward(self.buffer)
+        log.info(
+            "TD reward re-fitted on fresh heads at env step %d: %s", self.state.env_step, metrics
+        )
 
     def _query_pool_start(self) -> int:
         """The first buffer transition a round draws its pairs from: 0 while planning; after

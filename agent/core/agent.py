@@ -263,7 +263,8 @@ class UBP2Agent:
         self.last_betas = self.tuner.betas()
         self.frozen_reward: WorldModel | None = None
         """With `reward_after_switch='frozen'`: the encoder and reward heads as they were at
-        the budget switch (`freeze_reward`), for the TD target and `reward_accuracy`."""
+        the budget switch (`freeze_reward`); with 'refit': the latest `refit_frozen_reward`.
+        For the TD target and `reward_accuracy`."""
         self.switched = False
         """Whether the budget is spent (`freeze_reward` sets it): from then on the TD target's
         reward is lowered by `reward_pessimism` times the members' std."""
@@ -374,12 +375,14 @@ class UBP2Agent:
         )
 
     def _pair_loss(
-        self, buffer: ReplayBuffer, idx: np.ndarray, detach_latent: bool
+        self, buffer: ReplayBuffer, idx: np.ndarray, detach_latent: bool, model: WorldModel
     ) -> tuple[torch.Tensor, float]:
         obs, actions, target, counts = self._pair_tensors(buffer, idx)
-        loss_fn = self._fit_pair_loss if len(idx) == REWARD_FIT_BATCH else labelled_pair_loss
+        # The compiled graph is the live model's; a copy (`refit_frozen_reward`) runs eager.
+        compiled = len(idx) == REWARD_FIT_BATCH and model is self.model
+        loss_fn = self._fit_pair_loss if compiled else labelled_pair_loss
         loss, returns = loss_fn(
-            self.model,
+            model,
             obs,
             actions,
             target,
@@ -476,13 +479,38 @@ class UBP2Agent:
         keeps it consistent with the dynamics afterwards); otherwise only the reward heads move.
         `on_epoch(epoch, training accuracy)` is called after each pass (for measurements).
         """
+        metrics = self._fit_labels(
+            self.model, buffer, self.config.optim.reward_trains_encoder, on_epoch
+        )
+        self._plan_model_stale = True
+        return metrics
+
+    def refit_frozen_reward(self, buffer: ReplayBuffer) -> dict[str, float]:
+        """With `reward_after_switch='refit'`: the TD target's reward from now on is a copy of
+        the model with fresh reward heads fitted on every label, on the copy's encoder as it is
+        now (heads only), as `train_reward` fits."""
+        fitted = copy.deepcopy(self.model)
+        fitted.reset_reward()
+        metrics = self._fit_labels(fitted, buffer, trains_encoder=False)
+        self.frozen_reward = fitted.requires_grad_(False)
+        return metrics
+
+    def _fit_labels(
+        self,
+        model: WorldModel,
+        buffer: ReplayBuffer,
+        trains_encoder: bool,
+        on_epoch: Callable[[int, float], None] | None = None,
+    ) -> dict[str, float]:
+        """Passes of `model`'s reward heads (and encoder if `trains_encoder`) over all labels,
+        until 97% training accuracy or `reward_epochs` passes."""
         o = self.config.optim
         n = len(self.labels)
         if n == 0:
             return {"reward_epochs": 0, "reward_train_accuracy": float("nan")}
-        params = list(self.model._reward.parameters())
-        if o.reward_trains_encoder:
-            params += list(self.model._encoder.parameters())
+        params = list(model._reward.parameters())
+        if trains_encoder:
+            params += list(model._encoder.parameters())
         optim = torch.optim.Adam(params, lr=o.lr)
         accuracy, epochs = 0.0, 0
         for epochs in range(1, o.reward_epochs + 1):
@@ -492,7 +520,7 @@ class UBP2Agent:
                 idx = order[begin : begin + REWARD_FIT_BATCH]
                 with autocast(self.config.model.bf16):
                     loss, acc = self._pair_loss(
-                        buffer, idx, detach_latent=not o.reward_trains_encoder
+                        buffer, idx, detach_latent=not trains_encoder, model=model
                     )
                 optim.zero_grad(set_to_none=True)
                 loss.backward()
@@ -503,7 +531,6 @@ class UBP2Agent:
                 on_epoch(epochs, accuracy)
             if accuracy > 0.97:
                 break
-        self._plan_model_stale = True
         return {"reward_epochs": epochs, "reward_train_accuracy": accuracy}
 
     @torch.no_grad()

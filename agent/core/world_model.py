@@ -31,7 +31,7 @@ class WorldModel(nn.Module):
             c.dynamics_members, za, c.hidden_dim, c.latent_dim, c.layers, c.activation
         )
         self._simnorm = SimNorm(c.simnorm_group)
-        self._reward = EnsembleMLP(c.reward_members, za, c.hidden_dim, 1, c.layers, c.activation)
+        self._reward = self._reward_heads()
         self._q = EnsembleMLP(c.value_members, za, c.hidden_dim, 1, c.layers, c.activation)
         self._q_target = copy.deepcopy(self._q).requires_grad_(False)
         self._pi = mlp(c.latent_dim, c.hidden_dim, 2 * action_dim, c.layers, c.activation)
@@ -39,6 +39,15 @@ class WorldModel(nn.Module):
         # every member identical, so only Q's output layer is zeroed.
         nn.init.zeros_(self._q.out.weight)
         nn.init.zeros_(self._q.out.bias)
+
+    def _reward_heads(self) -> EnsembleMLP:
+        c = self.config
+        za = c.latent_dim + self.action_dim
+        return EnsembleMLP(c.reward_members, za, c.hidden_dim, 1, c.layers, c.activation)
+
+    def reset_reward(self) -> None:
+        """Fresh reward heads, initialised as at construction (the rest untouched)."""
+        self._reward = self._reward_heads()
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """(B, obs_dim) -> (B, L)."""

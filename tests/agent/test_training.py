@@ -186,6 +186,61 @@ def test_labels_kept_for_after_the_switch_are_asked_while_the_policy_acts(tmp_pa
             replace(config, **bad).validate()
 
 
+def test_a_refit_reward_is_fitted_at_the_switch_and_every_round_after_and_resumed(
+    tmp_path, monkeypatch
+):
+    from agent.core.agent import UBP2Agent
+
+    refit_at = []  # the buffer's size (agent steps) at each refit
+    refit = UBP2Agent.refit_frozen_reward
+
+    def spy(agent, buffer):
+        refit_at.append(buffer.size)
+        return refit(agent, buffer)
+
+    monkeypatch.setattr(UBP2Agent, "refit_frozen_reward", spy)
+    config = _short_config(env_steps=1200)
+    config = replace(
+        config,
+        run=replace(config.run, keep_checkpoints=True),
+        optim=replace(config.optim, reward_after_switch="refit"),
+    )
+    source = tmp_path / "source"
+    summary = Trainer(config, source, TeacherFeedback(make_teacher("oracle", 0))).run()
+    repeat, switch = config.run.action_repeat, summary["budget_switch_env_step"]
+    steps = [size * repeat for size in refit_at]
+    assert steps[0] == switch  # at the switch, then on the rounds' cadence after it
+    due = list(range(switch + 200, 1200, 200))
+    assert len(steps) == 1 + len(due)
+    assert all(d <= step < d + 2 * repeat for d, step in zip(due, steps[1:], strict=True))
+    # a resumed (branched) run goes on with the copy and the schedule it saved...
+    kept = source / "checkpoints" / "env0000800"
+    saved = json.loads((kept / "trainer.json").read_text())["state"]["next_refit_env_step"]
+    assert saved is not None and 800 <= saved <= 1000
+    refit_at.clear()
+    branch(kept, tmp_path / "resumed")
+    resumed = Trainer(
+        config, tmp_path / "resumed", TeacherFeedback(make_teacher("oracle", 0)), resume=True
+    )
+    assert refit_at == [] and resumed.state.next_refit_env_step == saved
+    assert resumed.agent.frozen_reward is not None
+    resumed.close()
+    # ...and a checkpoint past the switch without a copy (a 'follow' run's) gets one at once
+    weights = torch.load(kept / "agent.pt", weights_only=False)
+    weights["frozen_reward"] = None
+    torch.save(weights, kept / "agent.pt")
+    state = json.loads((kept / "trainer.json").read_text())
+    state["state"]["next_refit_env_step"] = None
+    (kept / "trainer.json").write_text(json.dumps(state))
+    branch(kept, tmp_path / "from_follow")
+    follow = Trainer(
+        config, tmp_path / "from_follow", TeacherFeedback(make_teacher("oracle", 0)), resume=True
+    )
+    assert [size * repeat for size in refit_at] == [800]
+    assert follow.state.next_refit_env_step == 1000
+    follow.close()
+
+
 def test_a_run_folder_in_use_by_another_process_is_refused_and_left_as_it_is(
     tmp_path, hold_run_folder
 ):

@@ -201,6 +201,52 @@ def test_a_reward_frozen_at_the_switch_gives_the_td_reward_and_survives_updates_
     assert torch.equal(resumed.segment_returns(buffer, starts, 10), at_switch)
 
 
+def test_a_refit_reward_is_fresh_heads_fitted_on_the_labels_over_the_live_encoder(monkeypatch):
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    agent.config = replace(
+        agent.config,
+        optim=replace(agent.config.optim, reward_after_switch="refit", reward_epochs=50),
+    )
+    # the live heads answer every label the other way round; the refit must not start there
+    flipped = [1.0 - t for t in agent.labels.targets]
+    state = agent.labels.state_dict()
+    agent.labels.load_state_dict({**state, "targets": flipped})
+    agent.train_reward(buffer)
+    agent.labels.load_state_dict(state)
+    live = copy.deepcopy(agent.model.state_dict())
+    started_from = []
+    fit = agent._fit_labels
+
+    def spy(model, *args, **kwargs):
+        started_from.append(copy.deepcopy(model._reward.state_dict()))
+        return fit(model, *args, **kwargs)
+
+    monkeypatch.setattr(agent, "_fit_labels", spy)
+    torch.manual_seed(3)
+    fresh = agent.model._reward_heads().state_dict()
+    torch.manual_seed(3)
+    metrics = agent.refit_frozen_reward(buffer)
+    assert all(torch.equal(fresh[k], started_from[0][k]) for k in fresh)  # fresh heads...
+    assert metrics["reward_train_accuracy"] > 0.8  # ...fitted on the labels as given
+    refit = agent.frozen_reward
+    assert not any(p.requires_grad for p in refit.parameters())
+    now = agent.model.state_dict()
+    assert all(torch.equal(live[k], now[k]) for k in live)  # the live model is left alone
+    assert all(  # on the live encoder, held fixed
+        torch.equal(a, b)
+        for a, b in zip(refit._encoder.parameters(), agent.model._encoder.parameters(), strict=True)
+    )
+    with pytest.raises(ConfigError, match="rune's reward is its own ensemble"):
+        replace(agent.config, method="rune").validate()
+    starts = np.arange(0, 400, 20)
+    resumed, _ = _agent_and_buffer(compile_update=False)
+    resumed.config = agent.config
+    resumed.load_state_dict(agent.state_dict())
+    assert torch.equal(
+        resumed.segment_returns(buffer, starts, 10), agent.segment_returns(buffer, starts, 10)
+    )
+
+
 def _member_rewards(agent, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """The live reward members on the TD target's steps of sequences obs (H+1, B, D):
     (K_r, H * B), as `joint_loss` computes them."""
