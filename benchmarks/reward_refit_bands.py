@@ -18,12 +18,19 @@ is printed first, over all pairs and over the pairs with both segments in the to
 true segment return, then the checkpoint's own reward heads, as the reference. Offline: no
 environment step is taken, nothing is written.
 
+`--buffer-from LATER` scores every variant on a later checkpoint's buffer of the same run (the
+fits read the same labelled transitions, which a later buffer holds unchanged): what the reward
+fitted at the checkpoint pays the states the agent went on to reach. `--split-env-step N` adds
+the bands and the held-out accuracy over the steps before env step N and over those from it on.
+
     .venv/bin/python benchmarks/reward_refit_bands.py \\
         benchmarks/results/learning/door-close-v3/ubp2-novelty/seed1 --checkpoint \\
         benchmarks/results/learning/door-close-v3/ubp2-novelty/seed1/checkpoints/env0100000 \\
         --penalties 0.1 0.01 0 --extra 0 50 200 --extra-from-step 50000
     .venv/bin/python benchmarks/reward_refit_bands.py RUN --checkpoint CHECKPOINT \\
         --answers given oracle --ties kept equal --reward-epochs 10 100
+    .venv/bin/python benchmarks/reward_refit_bands.py RUN --checkpoint RUN/checkpoints/env0050000 \\
+        --buffer-from RUN/checkpoints/env0100000 --split-env-step 50000
 """
 
 from __future__ import annotations
@@ -44,7 +51,7 @@ from agent.train import build_agent
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.branch_compare import band_masks
-from benchmarks.reward_by_episode import load_checkpoint
+from benchmarks.reward_by_episode import load_buffer, load_checkpoint
 
 
 def oracle_pairs(buffer: ReplayBuffer, length: int, count: int, first_index: int, rng):
@@ -146,6 +153,12 @@ def main() -> None:
     parser.add_argument(
         "--reward-epochs", type=int, nargs="+", help="most passes per fit (default: the run's)"
     )
+    parser.add_argument(
+        "--buffer-from", type=Path, help="score on this later checkpoint's buffer of the run"
+    )
+    parser.add_argument(
+        "--split-env-step", type=int, help="also report the steps before and from this env step"
+    )
     parser.add_argument("--bands", type=float, nargs="+", default=[0, 1, 2, 4, 6, 8, 10])
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -157,26 +170,39 @@ def main() -> None:
     most_passes = args.reward_epochs or [base.optim.reward_epochs]
     repeat = base.run.action_repeat
     reference, buffer = load_checkpoint(folder, base)
+    if args.buffer_from is not None:
+        later, held = load_buffer(args.buffer_from), buffer.size
+        if later.size < held or not np.array_equal(later.obs[:held], buffer.obs[:held]):
+            sys.exit(f"{args.buffer_from} is not a later checkpoint of the same run")
+        buffer = later
     weights = torch.load(folder / "agent.pt", weights_only=False)
     n, length = buffer.size, reference.labels.length
     true = buffer.oracle_segment_returns(np.arange(n), 1)
     per_env_step = true / repeat
     masks = band_masks(per_env_step, args.bands)
     starts = buffer.valid_starts(length)
+    parts = [("all", np.ones(n, dtype=bool))]
+    if args.split_env_step is not None:
+        before = np.arange(n) < args.split_env_step // repeat
+        parts += [(f"<{args.split_env_step}", before), (f">={args.split_env_step}", ~before)]
     head = "  ".join(f"[{lo:g},{hi:g})" for lo, hi, _ in masks)
     print(
         f"{len(reference.labels)} labels, {n} steps; steps per band: "
         + " ".join(str(int(m.sum())) for _, _, m in masks)
     )
-    print(f"{'variant':44s}  {head}  held-out accuracy")
+    print(f"{'variant':44s}  {'steps':>8}  {head}  held-out accuracy")
 
     def report(name: str, agent) -> None:
         learned = learned_per_step(agent, buffer)
-        cells = "  ".join(
-            f"{learned[m].mean():7.3f}" if m.any() else f"{'-':>7}" for _, _, m in masks
-        )
-        acc = heldout_accuracy(learned, true, length, starts, np.random.default_rng(args.seed))
-        print(f"{name:44s}  {cells}  {acc:.3f}", flush=True)
+        for part, in_part in parts:
+            cells = "  ".join(
+                f"{learned[m & in_part].mean():7.3f}" if (m & in_part).any() else f"{'-':>7}"
+                for _, _, m in masks
+            )
+            acc = heldout_accuracy(
+                learned, true, length, starts[in_part[starts]], np.random.default_rng(args.seed)
+            )
+            print(f"{name:44s}  {part:>8}  {cells}  {acc:.3f}", flush=True)
 
     oracle, returns = oracle_targets(buffer, reference.labels)  # the same labels every variant
     tie = returns[:, 0] == returns[:, 1]
