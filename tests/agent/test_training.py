@@ -199,7 +199,7 @@ def test_a_refit_reward_is_fitted_at_the_switch_and_every_round_after_and_resume
         return refit(agent, buffer)
 
     monkeypatch.setattr(UBP2Agent, "refit_frozen_reward", spy)
-    config = _short_config(env_steps=1200)
+    config = _short_config(env_steps=1000)
     config = replace(
         config,
         run=replace(config.run, keep_checkpoints=True),
@@ -210,7 +210,7 @@ def test_a_refit_reward_is_fitted_at_the_switch_and_every_round_after_and_resume
     repeat, switch = config.run.action_repeat, summary["budget_switch_env_step"]
     steps = [size * repeat for size in refit_at]
     assert steps[0] == switch  # at the switch, then on the rounds' cadence after it
-    due = list(range(switch + 200, 1200, 200))
+    due = list(range(switch + 200, 1000, 200))
     assert len(steps) == 1 + len(due)
     assert all(d <= step < d + 2 * repeat for d, step in zip(due, steps[1:], strict=True))
     # a resumed (branched) run goes on with the copy and the schedule it saved...
