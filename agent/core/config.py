@@ -494,6 +494,9 @@ METHOD_PRESETS: dict[str, str] = {
     "(an experiment, docs/benchmarks.md Session 36)",
     "ubp2-top-fit10": "ubp2-top with at most 10 reward-fit passes per query round (the "
     "baselines' count) instead of 100 (an experiment, docs/benchmarks.md Session 42)",
+    "ubp2-top-refit": "ubp2-top-fit10 with the TD reward after the switch from fresh reward heads "
+    "fitted on the labels, at the switch and every round's env steps after "
+    "(--reward-after-switch refit; an experiment, docs/benchmarks.md Session 45)",
     **BASELINE_PRESETS,
 }
 
@@ -534,10 +537,12 @@ def apply_method(
         optim = replace(optim, novelty_coef=PRETRAIN_NOVELTY_COEF, novelty_schedule="pretrain")
         config = _pretraining_schedule(config, given)
         query = config.query
-    elif method in ("ubp2-top", "ubp2-top-fit10"):
+    elif method in ("ubp2-top", "ubp2-top-fit10", "ubp2-top-refit"):
         query = replace(query, top_pairs=TOP_PAIRS)
-        if method == "ubp2-top-fit10":
+        if method != "ubp2-top":
             optim = replace(optim, reward_epochs=SHORT_REWARD_EPOCHS)
+        if method == "ubp2-top-refit":
+            optim = replace(optim, reward_after_switch="refit")
     elif method in BASELINE_PRESETS:
         config = _baseline_schedule(config, given)
         query = replace(config.query, method="disagreement")

@@ -39,6 +39,14 @@ def _diff(a: AgentConfig, b: AgentConfig) -> dict:
         ("ubp2-top", {"query.top_pairs": 0.5}),
         ("ubp2-top-fit10", {"query.top_pairs": 0.5, "optim.reward_epochs": 10}),
         (
+            "ubp2-top-refit",
+            {
+                "query.top_pairs": 0.5,
+                "optim.reward_epochs": 10,
+                "optim.reward_after_switch": "refit",
+            },
+        ),
+        (
             "ubp2-pretrain",
             {
                 "optim.novelty_coef": 1.0,
