@@ -215,8 +215,9 @@ class OptimConfig:
     at most `reward_epochs` passes, stopping at 97%), made at the switch and made anew on the
     current encoder every `round_every_env_steps` after it; heads grown over the planning
     phase's rounds and the BT term's many passes can pay the states π goes to that no label
-    covers as much as the best labelled ones, where fresh heads on the same labels do not
-    (docs/benchmarks.md, Session 45).
+    covers as much as the best labelled ones, where fresh heads on the same labels do not; but
+    fresh heads can be flat at the top where the grown ones rank (docs/benchmarks.md, Session
+    45: one ε-mistake seed gained, the other lost).
     'oracle', a diagnostic and never a result: the task's true reward from the replay buffer
     (times `oracle_reward_scale`), which no preference learner has; it bounds from above what
     the agent's value and policy learning could make of its buffer after the switch."""
