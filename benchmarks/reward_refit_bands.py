@@ -22,6 +22,8 @@ environment step is taken, nothing is written.
 fits read the same labelled transitions, which a later buffer holds unchanged): what the reward
 fitted at the checkpoint pays the states the agent went on to reach. `--split-env-step N` adds
 the bands and the held-out accuracy over the steps before env step N and over those from it on.
+`--min-with-own` also reports, for each variant, the per-step lower of its reward and the
+checkpoint's own heads' (ensemble means).
 
     .venv/bin/python benchmarks/reward_refit_bands.py \\
         benchmarks/results/learning/door-close-v3/ubp2-novelty/seed1 --checkpoint \\
@@ -159,6 +161,11 @@ def main() -> None:
     parser.add_argument(
         "--split-env-step", type=int, help="also report the steps before and from this env step"
     )
+    parser.add_argument(
+        "--min-with-own",
+        action="store_true",
+        help="also report each variant's per-step minimum with the checkpoint's own heads",
+    )
     parser.add_argument("--bands", type=float, nargs="+", default=[0, 1, 2, 4, 6, 8, 10])
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -192,8 +199,17 @@ def main() -> None:
     )
     print(f"{'variant':44s}  {'steps':>8}  {head}  held-out accuracy")
 
+    own: list[np.ndarray] = []  # the checkpoint's own heads' reward per step (the first report)
+
     def report(name: str, agent) -> None:
         learned = learned_per_step(agent, buffer)
+        print_rows(name, learned)
+        if not own:
+            own.append(learned)
+        elif args.min_with_own:
+            print_rows(f"{name}, min with own", np.minimum(learned, own[0]))
+
+    def print_rows(name: str, learned: np.ndarray) -> None:
         for part, in_part in parts:
             cells = "  ".join(
                 f"{learned[m & in_part].mean():7.3f}" if (m & in_part).any() else f"{'-':>7}"
