@@ -450,7 +450,7 @@ class Trainer:
             return
         self.agent.freeze_reward()
         s = self.state
-        if self.config.optim.reward_after_switch == "refit":
+        if self.config.optim.reward_after_switch in ("refit", "refit_min"):
             if self.agent.frozen_reward is None:  # not one resumed with the checkpoint
                 self._refit_frozen_reward()
             if s.next_refit_env_step is None:

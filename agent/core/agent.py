@@ -126,13 +126,15 @@ def joint_loss(
     true_reward: torch.Tensor | None = None,
     novelty_only: bool = False,
     pessimism: torch.Tensor | None = None,
+    min_with_live: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """The world model's joint loss on sequences obs (H+1, B, D), actions (H, B, A): latent
     consistency of every dynamics member, TD of every Q member on the ensemble-mean predicted
     reward (target: min of the two target members `pick`; plus each member's offset with
     `value_targets="per_member"`), and the BT loss on labelled pairs
     when given. `reward_model` (encoder and reward heads frozen at the budget switch), when
-    given, gives the TD target's reward from the observations instead of the live model.
+    given, gives the TD target's reward from the observations instead of the live model; with
+    `min_with_live`, each step's reward is the lower of its and the live model's (member means).
     `novelty_weight` (a 0-dim tensor, so a compiled graph takes every value), when given, adds
     that times each step's state novelty to the TD target's reward (`state_novelty`);
     `novelty_only` makes that the whole reward (pre-training, before any label).
@@ -158,14 +160,18 @@ def joint_loss(
     zs = torch.stack(rolled)  # (H + 1, B, L)
     with torch.no_grad():
         flat_a = actions.reshape(-1, actions.shape[-1])
+        encoded = torch.cat([z0.detach()[None], next_z[:-1]])  # (H, B, L)
+        live_rewards = None
+        if reward_model is None or min_with_live:
+            live_rewards = model.reward(encoded.reshape(-1, encoded.shape[-1]), flat_a).float()
         if reward_model is None:
-            encoded = torch.cat([z0.detach()[None], next_z[:-1]])  # (H, B, L)
-            member_rewards = model.reward(encoded.reshape(-1, encoded.shape[-1]), flat_a)
+            member_rewards = live_rewards
         else:
             frozen_z = reward_model.encode(obs[:-1].reshape(-1, obs.shape[-1]))
-            member_rewards = reward_model.reward(frozen_z, flat_a)
-        member_rewards = member_rewards.float()
+            member_rewards = reward_model.reward(frozen_z, flat_a).float()
         reward = member_rewards.mean(0) if true_reward is None else true_reward.reshape(-1)
+        if min_with_live and reward_model is not None and true_reward is None:
+            reward = torch.minimum(reward, live_rewards.mean(0))
         if pessimism is not None:
             reward = reward - pessimism * member_std(member_rewards)
         if novelty_only:
@@ -423,6 +429,7 @@ class UBP2Agent:
                 true_reward=true_reward,
                 novelty_only=self.pretraining,
                 pessimism=self._pessimism(),
+                min_with_live=o.reward_after_switch == "refit_min",
             )
         self.optim.zero_grad(set_to_none=True)
         total.backward()
@@ -488,7 +495,8 @@ class UBP2Agent:
     def refit_frozen_reward(self, buffer: ReplayBuffer) -> dict[str, float]:
         """With `reward_after_switch='refit'`: the TD target's reward from now on is a copy of
         the model with fresh reward heads fitted on every label, on the copy's encoder as it is
-        now (heads only), as `train_reward` fits."""
+        now (heads only), as `train_reward` fits ('refit_min': the lower of it and the live
+        heads' reward, step by step)."""
         fitted = copy.deepcopy(self.model)
         fitted.reset_reward()
         metrics = self._fit_labels(fitted, buffer, trains_encoder=False)

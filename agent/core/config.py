@@ -29,7 +29,7 @@ def native_bf16() -> bool:
 QueryMethod = Literal["optimistic", "uniform", "disagreement", "entropy"]
 QUERY_METHODS: tuple[str, ...] = ("optimistic", "uniform", "disagreement", "entropy")
 VALUE_TARGETS: tuple[str, ...] = ("shared", "per_member")
-REWARD_AFTER_SWITCH: tuple[str, ...] = ("follow", "frozen", "refit", "oracle")
+REWARD_AFTER_SWITCH: tuple[str, ...] = ("follow", "frozen", "refit", "refit_min", "oracle")
 NOVELTY_SCHEDULES: tuple[str, ...] = ("budget", "pretrain")
 
 
@@ -206,7 +206,7 @@ class OptimConfig:
     ensemble mean and its own target's deviation from the target mean, so the members' mean
     target is unchanged while their spread carries the reward members' disagreement over the
     long run (docs/algorithm.md)."""
-    reward_after_switch: Literal["follow", "frozen", "refit", "oracle"] = "follow"
+    reward_after_switch: Literal["follow", "frozen", "refit", "refit_min", "oracle"] = "follow"
     """What gives the TD target its reward once the budget is spent. 'follow': the live reward
     heads on the live encoder, kept on the labels by the BT term as the encoder moves. 'frozen':
     a copy of the encoder and reward heads taken at the switch (the reward that was measured
@@ -217,7 +217,9 @@ class OptimConfig:
     phase's rounds and the BT term's many passes can pay the states π goes to that no label
     covers as much as the best labelled ones, where fresh heads on the same labels do not; but
     fresh heads can be flat at the top where the grown ones rank (docs/benchmarks.md, Session
-    45: one ε-mistake seed gained, the other lost).
+    45: one ε-mistake seed gained, the other lost). 'refit_min': as 'refit', but each step's
+    reward is the lower of the re-fitted copy's and the live heads' (ensemble means), so a state
+    pays what both rank it (an experiment, the same section).
     'oracle', a diagnostic and never a result: the task's true reward from the replay buffer
     (times `oracle_reward_scale`), which no preference learner has; it bounds from above what
     the agent's value and policy learning could make of its buffer after the switch."""
@@ -379,10 +381,11 @@ class AgentConfig:
             raise ConfigError(
                 f"the reward pessimism acts on UBP2/MBP's value target; {self.method} has none"
             )
-        if self.optim.reward_after_switch == "refit" and self.method in BASELINE_PRESETS:
+        refit = self.optim.reward_after_switch in ("refit", "refit_min")
+        if refit and self.method in BASELINE_PRESETS:
             raise ConfigError(
-                f"--reward-after-switch refit re-fits UBP2/MBP's reward heads; {self.method}'s "
-                "reward is its own ensemble"
+                f"--reward-after-switch {self.optim.reward_after_switch} re-fits UBP2/MBP's "
+                f"reward heads; {self.method}'s reward is its own ensemble"
             )
         if self.optim.reward_pessimism and self.optim.reward_after_switch == "oracle":
             raise ConfigError(

@@ -247,6 +247,28 @@ def test_a_refit_reward_is_fresh_heads_fitted_on_the_labels_over_the_live_encode
     )
 
 
+def test_refit_min_takes_the_lower_of_the_copy_and_the_live_reward_each_step():
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    o = replace(agent.config.optim, reward_after_switch="refit_min")
+    obs, actions = (
+        torch.as_tensor(x) for x in buffer.sample_sequences(16, 3, np.random.default_rng(1))
+    )
+
+    def value_loss(reward_model=None, min_with_live=False):
+        torch.manual_seed(0)  # the same policy noise in the target each time
+        args = (agent.model, obs, actions, torch.tensor([0, 2]), o, 3)
+        kwargs = {"reward_model": reward_model, "min_with_live": min_with_live}
+        return agent_module.joint_loss(*args, **kwargs)[1][1]
+
+    high, low = copy.deepcopy(agent.model), copy.deepcopy(agent.model)
+    with torch.no_grad():  # a copy paying 1 everywhere, and one paying -1 everywhere
+        high._reward.out.bias.fill_(20.0)
+        low._reward.out.bias.fill_(-20.0)
+    assert torch.allclose(value_loss(high, min_with_live=True), value_loss())  # the live one
+    assert torch.allclose(value_loss(low, min_with_live=True), value_loss(low))  # the copy
+    assert not torch.allclose(value_loss(high), value_loss())
+
+
 def _member_rewards(agent, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """The live reward members on the TD target's steps of sequences obs (H+1, B, D):
     (K_r, H * B), as `joint_loss` computes them."""
