@@ -122,7 +122,8 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         choices=REWARD_AFTER_SWITCH,
         help="TD reward once the budget is spent: the live reward heads (follow, default), "
         "a copy frozen at the switch, fresh reward heads fitted on the labels at the switch "
-        "and again every round's env steps after it (refit), or the task's true reward "
+        "and again every round's env steps after it (refit; refit_min: each step the lower of "
+        "that and the live heads'), or the task's true reward "
         "(oracle: a diagnostic upper bound, not a preference learner)",
     )
     ablations.add_argument(

@@ -267,6 +267,11 @@ def test_refit_min_takes_the_lower_of_the_copy_and_the_live_reward_each_step():
     assert torch.allclose(value_loss(high, min_with_live=True), value_loss())  # the live one
     assert torch.allclose(value_loss(low, min_with_live=True), value_loss(low))  # the copy
     assert not torch.allclose(value_loss(high), value_loss())
+    agent.config = replace(agent.config, optim=o)  # and `update` asks for it under 'refit_min'
+    assert _given_while_planning_and_after_the_switch(agent, buffer, "min_with_live") == [
+        True,
+        True,
+    ]
 
 
 def _member_rewards(agent, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
