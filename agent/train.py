@@ -29,7 +29,7 @@ import torch
 from agent.core.agent import UBP2Agent
 from agent.core.budget import PreferenceBudget
 from agent.core.buffer import ReplayBuffer
-from agent.core.config import AgentConfig, RunConfig
+from agent.core.config import REFIT_AFTER_SWITCH, AgentConfig, RunConfig
 from agent.envs import make_env
 from agent.envs.types import PreferenceEnv
 from agent.errors import ConfigError
@@ -450,7 +450,7 @@ class Trainer:
             return
         self.agent.freeze_reward()
         s = self.state
-        if self.config.optim.reward_after_switch in ("refit", "refit_min"):
+        if self.config.optim.reward_after_switch in REFIT_AFTER_SWITCH:
             if self.agent.frozen_reward is None:  # not one resumed with the checkpoint
                 self._refit_frozen_reward()
             if s.next_refit_env_step is None:

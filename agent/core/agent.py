@@ -160,9 +160,9 @@ def joint_loss(
     zs = torch.stack(rolled)  # (H + 1, B, L)
     with torch.no_grad():
         flat_a = actions.reshape(-1, actions.shape[-1])
-        encoded = torch.cat([z0.detach()[None], next_z[:-1]])  # (H, B, L)
         live_rewards = None
         if reward_model is None or min_with_live:
+            encoded = torch.cat([z0.detach()[None], next_z[:-1]])  # (H, B, L)
             live_rewards = model.reward(encoded.reshape(-1, encoded.shape[-1]), flat_a).float()
         if reward_model is None:
             member_rewards = live_rewards

@@ -30,6 +30,8 @@ QueryMethod = Literal["optimistic", "uniform", "disagreement", "entropy"]
 QUERY_METHODS: tuple[str, ...] = ("optimistic", "uniform", "disagreement", "entropy")
 VALUE_TARGETS: tuple[str, ...] = ("shared", "per_member")
 REWARD_AFTER_SWITCH: tuple[str, ...] = ("follow", "frozen", "refit", "refit_min", "oracle")
+REFIT_AFTER_SWITCH: tuple[str, ...] = ("refit", "refit_min")
+"""The `reward_after_switch` settings whose TD reward comes from re-fitted copies."""
 NOVELTY_SCHEDULES: tuple[str, ...] = ("budget", "pretrain")
 
 
@@ -381,7 +383,7 @@ class AgentConfig:
             raise ConfigError(
                 f"the reward pessimism acts on UBP2/MBP's value target; {self.method} has none"
             )
-        refit = self.optim.reward_after_switch in ("refit", "refit_min")
+        refit = self.optim.reward_after_switch in REFIT_AFTER_SWITCH
         if refit and self.method in BASELINE_PRESETS:
             raise ConfigError(
                 f"--reward-after-switch {self.optim.reward_after_switch} re-fits UBP2/MBP's "
