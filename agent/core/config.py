@@ -471,6 +471,15 @@ scripts). A teacher that errs keeps the fit under its 97% stop, so UBP2's 100 pa
 wrong labels (door-close, ε-mistake: held-out accuracy 0.79 after 10 passes of an offline re-fit,
 0.70 after 100, Session 41; seed 0 ends at 1.00 with 10 and at 0.67 with 100, Session 42)."""
 
+TOP_PRESETS: dict[str, str | None] = {
+    "ubp2-top": None,
+    "ubp2-top-fit10": None,
+    "ubp2-top-refit": "refit",
+    "ubp2-top-refitmin": "refit_min",
+}
+"""The `ubp2-top` family and the `reward_after_switch` each sets (None: the default, keep
+training). All but `ubp2-top` fit the reward for `SHORT_REWARD_EPOCHS` passes per round."""
+
 PRETRAIN_NOVELTY_COEF = 1.0
 """β_n of the `ubp2-pretrain` preset: the novelty is the TD target's only reward until the first
 labels, so its weight sets only the value's scale; 1 puts a step's novelty (about 1 on average)
@@ -503,6 +512,9 @@ METHOD_PRESETS: dict[str, str] = {
     "ubp2-top-refit": "ubp2-top-fit10 with the TD reward after the switch from fresh reward heads "
     "fitted on the labels, at the switch and every round's env steps after "
     "(--reward-after-switch refit; an experiment, docs/benchmarks.md Session 45)",
+    "ubp2-top-refitmin": "ubp2-top-fit10 with each step's TD reward after the switch the lower of "
+    "the re-fitted heads' mean and the live heads' mean "
+    "(--reward-after-switch refit_min; an experiment, docs/benchmarks.md Session 46)",
     **BASELINE_PRESETS,
 }
 
@@ -543,12 +555,12 @@ def apply_method(
         optim = replace(optim, novelty_coef=PRETRAIN_NOVELTY_COEF, novelty_schedule="pretrain")
         config = _pretraining_schedule(config, given)
         query = config.query
-    elif method in ("ubp2-top", "ubp2-top-fit10", "ubp2-top-refit"):
+    elif method in TOP_PRESETS:
         query = replace(query, top_pairs=TOP_PAIRS)
         if method != "ubp2-top":
             optim = replace(optim, reward_epochs=SHORT_REWARD_EPOCHS)
-        if method == "ubp2-top-refit":
-            optim = replace(optim, reward_after_switch="refit")
+        if TOP_PRESETS[method] is not None:
+            optim = replace(optim, reward_after_switch=TOP_PRESETS[method])
     elif method in BASELINE_PRESETS:
         config = _baseline_schedule(config, given)
         query = replace(config.query, method="disagreement")

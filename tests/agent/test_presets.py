@@ -47,6 +47,14 @@ def _diff(a: AgentConfig, b: AgentConfig) -> dict:
             },
         ),
         (
+            "ubp2-top-refitmin",
+            {
+                "query.top_pairs": 0.5,
+                "optim.reward_epochs": 10,
+                "optim.reward_after_switch": "refit_min",
+            },
+        ),
+        (
             "ubp2-pretrain",
             {
                 "optim.novelty_coef": 1.0,
