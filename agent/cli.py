@@ -124,7 +124,7 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         "a copy frozen at the switch, fresh reward heads fitted on the labels at the switch "
         "and again every round's env steps after it (refit; refit_min: each step the lower of "
         "that and the live heads'), or the task's true reward "
-        "(oracle: a diagnostic upper bound, not a preference learner)",
+        "(oracle: a diagnostic upper bound, not a preference learner); UBP2/MBP only",
     )
     ablations.add_argument(
         "--reward-pessimism",

@@ -383,11 +383,11 @@ class AgentConfig:
             raise ConfigError(
                 f"the reward pessimism acts on UBP2/MBP's value target; {self.method} has none"
             )
-        refit = self.optim.reward_after_switch in REFIT_AFTER_SWITCH
-        if refit and self.method in BASELINE_PRESETS:
+        after = self.optim.reward_after_switch
+        if after != "follow" and self.method in BASELINE_PRESETS:
             raise ConfigError(
-                f"--reward-after-switch {self.optim.reward_after_switch} re-fits UBP2/MBP's "
-                f"reward heads; {self.method}'s reward is its own ensemble"
+                f"--reward-after-switch {after} changes UBP2/MBP's value target after the "
+                f"switch; {self.method}'s reward is its own ensemble, trained on its labels"
             )
         if self.optim.reward_pessimism and self.optim.reward_after_switch == "oracle":
             raise ConfigError(

@@ -5,6 +5,7 @@ from dataclasses import replace
 import pytest
 
 from agent.core.config import METHOD_PRESETS, AgentConfig, apply_method
+from agent.errors import ConfigError
 
 BASE = AgentConfig()
 BASE = replace(BASE, query=replace(BASE.query, budget=500, queries_per_round=50))
@@ -74,3 +75,14 @@ def test_ablation_presets_change_only_their_setting(method, expected):
 def test_every_preset_builds_a_valid_config():
     for method in METHOD_PRESETS:
         assert apply_method(BASE, method).method == method
+
+
+@pytest.mark.parametrize("after", ["frozen", "refit", "refit_min", "oracle"])
+@pytest.mark.parametrize("method", ["pebble", "rune", "mrn"])
+def test_a_baseline_refuses_a_reward_after_the_switch_it_has_no_target_for(method, after):
+    """The model-free baselines train their own reward ensemble on their labels; a setting
+    that changes UBP2/MBP's value target after the switch is an error there, not ignored."""
+    config = replace(BASE, optim=replace(BASE.optim, reward_after_switch=after))
+    with pytest.raises(ConfigError, match=f"{after} changes .* {method}'s reward is its own"):
+        apply_method(config, method)
+    assert apply_method(BASE, method).optim.reward_after_switch == "follow"

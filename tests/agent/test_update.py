@@ -236,8 +236,6 @@ def test_a_refit_reward_is_fresh_heads_fitted_on_the_labels_over_the_live_encode
         torch.equal(a, b)
         for a, b in zip(refit._encoder.parameters(), agent.model._encoder.parameters(), strict=True)
     )
-    with pytest.raises(ConfigError, match="rune's reward is its own ensemble"):
-        replace(agent.config, method="rune").validate()
     starts = np.arange(0, 400, 20)
     resumed, _ = _agent_and_buffer(compile_update=False)
     resumed.config = agent.config
