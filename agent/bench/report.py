@@ -157,9 +157,16 @@ def _cpus(summary: dict) -> tuple[str, ...]:
     machines = summary.get("machines", [])
     cpus = [] if machines and machines[0]["from_env_step"] == 0 else [NOT_RECORDED]
     for machine in machines:
-        if machine["cpu"] not in cpus:
-            cpus.append(machine["cpu"])
+        if _cpu_label(machine) not in cpus:
+            cpus.append(_cpu_label(machine))
     return tuple(cpus)
+
+
+def _cpu_label(machine: dict) -> str:
+    """A machine record's CPU, told apart from CPUs of the same model name by its bf16 units:
+    cloud CPUs often report a bare family name ("AMD EPYC") for different generations, and a
+    step's cost differs between them (docs/benchmarks.md, session 47)."""
+    return machine["cpu"] + (" with bf16 units" if machine.get("native_bf16") else "")
 
 
 def _spent(rows: list[dict]) -> dict[str, float] | None:

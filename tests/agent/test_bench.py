@@ -211,7 +211,10 @@ def test_report_says_which_cpu_each_runs_wall_clock_was_measured_on(tmp_path):
     def ran_on(label, seed, *parts):
         _fake_run(results, "door-close-v3", label, seed, [0.0] * 10)
         summary = results / "door-close-v3" / label / f"seed{seed}" / "summary.json"
-        machines = [{"from_env_step": step, "cpu": cpu, "cores": 2} for step, cpu in parts]
+        machines = [
+            {"from_env_step": step, "cpu": cpu, "cores": 2, "native_bf16": cpu == "Xeon"}
+            for step, cpu in parts
+        ]
         summary.write_text(json.dumps({**json.loads(summary.read_text()), "machines": machines}))
 
     ran_on("mrn", 0, (0, "AMD EPYC"))
@@ -220,9 +223,18 @@ def test_report_says_which_cpu_each_runs_wall_clock_was_measured_on(tmp_path):
     ran_on("pebble", 0, (30_000, "AMD EPYC"))  # started before the record existed
     line = next(x for x in build(results, None, reps=50).splitlines() if x.startswith(title))
     assert line.endswith(
-        "AMD EPYC: door-close-v3 mrn ×2; Xeon then AMD EPYC: door-close-v3 rune ×1; "
-        "not recorded: 1 run; not recorded then AMD EPYC: door-close-v3 pebble ×1."
+        "AMD EPYC: door-close-v3 mrn ×2; Xeon with bf16 units then AMD EPYC: door-close-v3 "
+        "rune ×1; not recorded: 1 run; not recorded then AMD EPYC: door-close-v3 pebble ×1."
     )
+    # the same model name with and without bf16 units is two CPUs
+    summary = results / "door-close-v3" / "mrn" / "seed1" / "summary.json"
+    record = json.loads(summary.read_text())
+    record["machines"][1]["native_bf16"] = True
+    summary.write_text(json.dumps(record))
+    line = next(x for x in build(results, None, reps=50).splitlines() if x.startswith(title))
+    assert "AMD EPYC: door-close-v3 mrn ×1; AMD EPYC then AMD EPYC with bf16 units: " in line
+    record["machines"][1]["native_bf16"] = False
+    summary.write_text(json.dumps(record))
     # one CPU for every run: said once
     for label in ("pebble", "rune", "ubp2"):
         shutil.rmtree(results / "door-close-v3" / label)
