@@ -116,7 +116,8 @@ def load(results: Path) -> Results:
             continue
         # The trainer writes each evaluation's fraction of episodes won to 3 decimals (1/3 as
         # 0.333); back to the exact fraction, so runs with the same wins compare equal.
-        episodes = read_json(folder / "config.json").get("run", {}).get("eval_episodes")
+        config = read_json(folder / "config.json")
+        episodes = config.get("run", {}).get("eval_episodes")
         evals = {
             int(r["env_step"]): _won(float(r["eval_success"]), episodes)
             for r in rows
@@ -134,6 +135,9 @@ def load(results: Path) -> Results:
         ]
         summary = read_json(folder / "summary.json")
         task, label, seed = run_key(folder)
+        # bf16 applies to the model-based agents' forward passes only
+        model_based = is_ubp2(label) or _method(label) == "mbp"
+        bf16 = config.get("model", {}).get("bf16") if model_based else None
         out.runs.append(
             Run(
                 task=task,
@@ -147,26 +151,32 @@ def load(results: Path) -> Results:
                 finished=bool(summary),
                 plan_success=float(np.mean(planned)) if planned else None,
                 spent=_spent(rows),
-                cpus=_cpus(summary),
+                cpus=_cpus(summary, bf16),
             )
         )
     return out
 
 
-def _cpus(summary: dict) -> tuple[str, ...]:
+def _cpus(summary: dict, bf16: bool | None = None) -> tuple[str, ...]:
     machines = summary.get("machines", [])
     cpus = [] if machines and machines[0]["from_env_step"] == 0 else [NOT_RECORDED]
     for machine in machines:
-        if _cpu_label(machine) not in cpus:
-            cpus.append(_cpu_label(machine))
+        if _cpu_label(machine, bf16) not in cpus:
+            cpus.append(_cpu_label(machine, bf16))
     return tuple(cpus)
 
 
-def _cpu_label(machine: dict) -> str:
+def _cpu_label(machine: dict, bf16: bool | None = None) -> str:
     """A machine record's CPU, told apart from CPUs of the same model name by its bf16 units:
     cloud CPUs often report a bare family name ("AMD EPYC") for different generations, and a
-    step's cost differs between them (docs/benchmarks.md, session 47)."""
-    return machine["cpu"] + (" with bf16 units" if machine.get("native_bf16") else "")
+    step's cost differs between them (docs/benchmarks.md, session 47). `bf16`: the run's
+    precision (None where it has none to choose), named where it is not the CPU's default, which
+    changes a step's cost as much again (1.9x with bf16 units, 10x without)."""
+    native = bool(machine.get("native_bf16"))
+    label = machine["cpu"] + (" with bf16 units" if native else "")
+    if bf16 is not None and bf16 != native:
+        label += ", in bf16" if bf16 else ", in fp32"
+    return label
 
 
 def _spent(rows: list[dict]) -> dict[str, float] | None:

@@ -233,6 +233,23 @@ def test_report_says_which_cpu_each_runs_wall_clock_was_measured_on(tmp_path):
     summary.write_text(json.dumps(record))
     line = next(x for x in build(results, None, reps=50).splitlines() if x.startswith(title))
     assert "AMD EPYC: door-close-v3 mrn ×1; AMD EPYC then AMD EPYC with bf16 units: " in line
+    # a model-based run in the precision its CPU does not default to says so (the model-free
+    # baselines have no precision to choose: mrn's config is not read for it)
+    config = summary.parent / "config.json"
+    config.write_text(json.dumps({"model": {"bf16": False}}))
+    for seed, cpu, bf16 in ((1, "AMD EPYC", False), (2, "AMD EPYC", True), (3, "Xeon", False)):
+        ran_on("ubp2", seed, (0, cpu))
+        (results / "door-close-v3" / "ubp2" / f"seed{seed}" / "config.json").write_text(
+            json.dumps({"model": {"bf16": bf16}})
+        )
+    line = next(x for x in build(results, None, reps=50).splitlines() if x.startswith(title))
+    assert "AMD EPYC then AMD EPYC with bf16 units: door-close-v3 mrn ×1;" in line
+    assert "AMD EPYC: door-close-v3 mrn ×1, door-close-v3 ubp2 ×1;" in line
+    assert "AMD EPYC, in bf16: door-close-v3 ubp2 ×1;" in line
+    assert "Xeon with bf16 units, in fp32: door-close-v3 ubp2 ×1;" in line
+    config.unlink()
+    for seed in (1, 2, 3):
+        shutil.rmtree(results / "door-close-v3" / "ubp2" / f"seed{seed}")
     record["machines"][1]["native_bf16"] = False
     summary.write_text(json.dumps(record))
     # one CPU for every run: said once
