@@ -160,9 +160,9 @@ def load(results: Path) -> Results:
 def _cpus(summary: dict, bf16: bool | None = None) -> tuple[str, ...]:
     machines = summary.get("machines", [])
     cpus = [] if machines and machines[0]["from_env_step"] == 0 else [NOT_RECORDED]
-    for machine in machines:
-        if _cpu_label(machine, bf16) not in cpus:
-            cpus.append(_cpu_label(machine, bf16))
+    for label in (_cpu_label(machine, bf16) for machine in machines):
+        if label not in cpus:
+            cpus.append(label)
     return tuple(cpus)
 
 
