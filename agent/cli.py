@@ -127,6 +127,12 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         "(oracle: a diagnostic upper bound, not a preference learner); UBP2/MBP only",
     )
     ablations.add_argument(
+        "--refit-every-rounds",
+        type=int,
+        help="with --reward-after-switch refit or refit_min: re-fit every N rounds' env steps "
+        "after the switch (default 1: every round)",
+    )
+    ablations.add_argument(
         "--reward-pessimism",
         type=float,
         help="κ_p: once the budget is spent, the TD reward is the reward members' mean minus "
@@ -285,6 +291,8 @@ def _train_config(args: argparse.Namespace):
         optim = replace(optim, value_targets=args.value_targets)
     if args.reward_after_switch is not None:
         optim = replace(optim, reward_after_switch=args.reward_after_switch)
+    if args.refit_every_rounds is not None:
+        optim = replace(optim, refit_every_rounds=args.refit_every_rounds)
     if args.reward_logit_penalty is not None:
         optim = replace(optim, reward_logit_penalty=args.reward_logit_penalty)
     if args.reward_pessimism is not None:

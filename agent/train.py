@@ -454,16 +454,20 @@ class Trainer:
             if self.agent.frozen_reward is None:  # not one resumed with the checkpoint
                 self._refit_frozen_reward()
             if s.next_refit_env_step is None:
-                s.next_refit_env_step = s.env_step + self.config.query.round_every_env_steps
+                s.next_refit_env_step = s.env_step + self._refit_every_env_steps
+
+    @property
+    def _refit_every_env_steps(self) -> int:
+        return self.config.query.round_every_env_steps * self.config.optim.refit_every_rounds
 
     def _refit_if_due(self) -> None:
         """With `reward_after_switch='refit'`, past the switch: the TD target's reward fitted
-        anew on the current encoder every `round_every_env_steps`."""
+        anew on the current encoder every `refit_every_rounds` rounds' env steps."""
         s = self.state
         due = s.next_refit_env_step is not None and s.env_step >= s.next_refit_env_step
         if due and not s.planning and s.env_step < self.config.run.env_steps:
             self._refit_frozen_reward()
-            s.next_refit_env_step += self.config.query.round_every_env_steps
+            s.next_refit_env_step += self._refit_every_env_steps
 
     def _refit_frozen_reward(self) -> None:
         with self._timed("reward_fit"):

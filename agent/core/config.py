@@ -225,6 +225,10 @@ class OptimConfig:
     'oracle', a diagnostic and never a result: the task's true reward from the replay buffer
     (times `oracle_reward_scale`), which no preference learner has; it bounds from above what
     the agent's value and policy learning could make of its buffer after the switch."""
+    refit_every_rounds: int = 1
+    """With 'refit' or 'refit_min': the copy is made anew every this many rounds' env steps
+    after the switch (`round_every_env_steps` times this), so a task with short rounds
+    (door-open's 1,000 env steps) pays for fewer re-fits; 1, the default, re-fits every round."""
     reward_pessimism: float = 0.0
     """κ_p: once the budget is spent, the TD target's reward is the reward members' mean minus
     κ_p times their std (unbiased, over members), so the states π reaches that no label covers,
@@ -388,6 +392,16 @@ class AgentConfig:
             raise ConfigError(
                 f"--reward-after-switch {after} changes UBP2/MBP's value target after the "
                 f"switch; {self.method}'s reward is its own ensemble, trained on its labels"
+            )
+        if self.optim.refit_every_rounds < 1:
+            raise ConfigError(
+                f"the re-fit cadence is a whole number of rounds >= 1, "
+                f"got {self.optim.refit_every_rounds}"
+            )
+        if self.optim.refit_every_rounds != 1 and after not in REFIT_AFTER_SWITCH:
+            raise ConfigError(
+                "--refit-every-rounds sets how often --reward-after-switch refit or refit_min "
+                f"re-fits; with {after} nothing is re-fitted"
             )
         if self.optim.reward_pessimism and self.optim.reward_after_switch == "oracle":
             raise ConfigError(

@@ -181,6 +181,11 @@ def test_ablation_switches_reach_the_bonus_config():
     assert _train_config(args).optim.reward_logit_penalty == 0.0
     with pytest.raises(ConfigError, match="logit penalty"):
         _train_config(build_parser().parse_args(["train", "--reward-logit-penalty", "-1"]))
+    args = ["train", "--method", "ubp2-top-refitmin", "--refit-every-rounds", "5"]
+    assert _train_config(build_parser().parse_args(args)).optim.refit_every_rounds == 5
+    assert _train_config(build_parser().parse_args(["train"])).optim.refit_every_rounds == 1
+    with pytest.raises(ConfigError, match="with follow nothing is re-fitted"):
+        _train_config(build_parser().parse_args(["train", "--refit-every-rounds", "5"]))
 
 
 def test_reward_epochs_reach_every_method():

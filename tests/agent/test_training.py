@@ -241,6 +241,40 @@ def test_a_refit_reward_is_fitted_at_the_switch_and_every_round_after_and_resume
     follow.close()
 
 
+def test_a_refit_every_n_rounds_refits_on_that_cadence_and_is_refused_without_a_refit(
+    tmp_path, monkeypatch
+):
+    from agent.core.agent import UBP2Agent
+
+    refit_at = []
+    refit = UBP2Agent.refit_frozen_reward
+
+    def spy(agent, buffer):
+        refit_at.append(buffer.size)
+        return refit(agent, buffer)
+
+    monkeypatch.setattr(UBP2Agent, "refit_frozen_reward", spy)
+    config = _short_config(env_steps=1400)
+    config = replace(
+        config, optim=replace(config.optim, reward_after_switch="refit_min", refit_every_rounds=2)
+    )
+    summary = Trainer(config, tmp_path, TeacherFeedback(make_teacher("oracle", 0))).run()
+    repeat, switch = config.run.action_repeat, summary["budget_switch_env_step"]
+    steps = [size * repeat for size in refit_at]
+    due = list(range(switch + 400, 1400, 400))  # every second round's 200 env steps
+    assert steps[0] == switch and len(due) >= 2 and len(steps) == 1 + len(due)
+    assert all(d <= step < d + 2 * repeat for d, step in zip(due, steps[1:], strict=True))
+    for optim, message in (
+        (replace(config.optim, refit_every_rounds=0), "whole number of rounds >= 1"),
+        (
+            replace(config.optim, reward_after_switch="follow", refit_every_rounds=3),
+            "with follow nothing is re-fitted",
+        ),
+    ):
+        with pytest.raises(ConfigError, match=message):
+            replace(config, optim=optim).validate()
+
+
 def test_a_run_folder_in_use_by_another_process_is_refused_and_left_as_it_is(
     tmp_path, hold_run_folder
 ):
