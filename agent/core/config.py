@@ -395,7 +395,7 @@ class AgentConfig:
             )
         if self.optim.refit_every_rounds < 1:
             raise ConfigError(
-                f"the re-fit cadence is a whole number of rounds >= 1, "
+                "the re-fit cadence is a whole number of rounds >= 1, "
                 f"got {self.optim.refit_every_rounds}"
             )
         if self.optim.refit_every_rounds != 1 and after not in REFIT_AFTER_SWITCH:
