@@ -186,12 +186,11 @@ def test_labels_kept_for_after_the_switch_are_asked_while_the_policy_acts(tmp_pa
             replace(config, **bad).validate()
 
 
-def test_a_refit_reward_is_fitted_at_the_switch_and_every_round_after_and_resumed(
-    tmp_path, monkeypatch
-):
+def _spy_on_refits(monkeypatch) -> list[int]:
+    """The buffer's size (agent steps) at each `refit_frozen_reward`, appended as it runs."""
     from agent.core.agent import UBP2Agent
 
-    refit_at = []  # the buffer's size (agent steps) at each refit
+    refit_at = []
     refit = UBP2Agent.refit_frozen_reward
 
     def spy(agent, buffer):
@@ -199,6 +198,13 @@ def test_a_refit_reward_is_fitted_at_the_switch_and_every_round_after_and_resume
         return refit(agent, buffer)
 
     monkeypatch.setattr(UBP2Agent, "refit_frozen_reward", spy)
+    return refit_at
+
+
+def test_a_refit_reward_is_fitted_at_the_switch_and_every_round_after_and_resumed(
+    tmp_path, monkeypatch
+):
+    refit_at = _spy_on_refits(monkeypatch)
     config = _short_config(env_steps=1000)
     config = replace(
         config,
@@ -244,16 +250,7 @@ def test_a_refit_reward_is_fitted_at_the_switch_and_every_round_after_and_resume
 def test_a_refit_every_n_rounds_refits_on_that_cadence_and_is_refused_without_a_refit(
     tmp_path, monkeypatch
 ):
-    from agent.core.agent import UBP2Agent
-
-    refit_at = []
-    refit = UBP2Agent.refit_frozen_reward
-
-    def spy(agent, buffer):
-        refit_at.append(buffer.size)
-        return refit(agent, buffer)
-
-    monkeypatch.setattr(UBP2Agent, "refit_frozen_reward", spy)
+    refit_at = _spy_on_refits(monkeypatch)
     config = _short_config(env_steps=1400)
     config = replace(
         config, optim=replace(config.optim, reward_after_switch="refit_min", refit_every_rounds=2)
