@@ -84,7 +84,7 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         type=float,
         metavar="SHARE",
         help="share of the candidate query pairs drawn with both segments from the top of the "
-        "predicted return (default 0; 0.5 in the ubp2-top preset)",
+        "predicted return (default 0.5; 0 in mbp, the baselines and the -plain presets)",
     )
     ablations.add_argument(
         "--top-quantile",
@@ -110,7 +110,7 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         "--reward-epochs",
         type=int,
         help="most passes over the labels in each round's reward re-fit, which stops early "
-        "above 97%% training accuracy (default 100 for UBP2/MBP, 10 for the baselines)",
+        "above 97%% training accuracy (default 10; 100 in the -plain presets)",
     )
     ablations.add_argument(
         "--value-targets",
@@ -120,11 +120,12 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
     ablations.add_argument(
         "--reward-after-switch",
         choices=REWARD_AFTER_SWITCH,
-        help="TD reward once the budget is spent: the live reward heads (follow, default), "
-        "a copy frozen at the switch, fresh reward heads fitted on the labels at the switch "
-        "and again every round's env steps after it (refit; refit_min: each step the lower of "
-        "that and the live heads'), or the task's true reward "
-        "(oracle: a diagnostic upper bound, not a preference learner); UBP2/MBP only",
+        help="TD reward once the budget is spent: the live reward heads (follow; the "
+        "-plain presets, and the default with --labels-after-switch), a copy frozen at the "
+        "switch, fresh reward heads fitted on the labels at the switch and again every round's "
+        "env steps after it (refit; refit_min, the default: each step the lower of that and "
+        "the live heads'), or the task's true reward (oracle: a diagnostic upper bound, not a "
+        "preference learner); UBP2/MBP only",
     )
     ablations.add_argument(
         "--refit-every-rounds",

@@ -53,9 +53,10 @@ def run_label(method: str, teacher: str = "oracle") -> str:
     return method if teacher == "oracle" else f"{method}@{teacher}"
 
 
-BASELINES = ("mbp", "pebble", "rune", "mrn")
-"""The methods UBP2 is compared with (the paper's baselines). Every other method of a grid is
-UBP2 or one of its presets (`ubp2-novelty`, the ablations such as `horizon-5`)."""
+BASELINES = ("mbp", "pebble", "rune", "mrn", "mbp-plain")
+"""The methods UBP2 is compared with (the paper's baselines, and MBP as it ran until session 49).
+Every other method of a grid is UBP2 or one of its presets (`ubp2-plain`, the ablations such
+as `horizon-5`)."""
 
 
 def is_ubp2(label: str) -> bool:

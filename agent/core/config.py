@@ -153,14 +153,16 @@ class QueryConfig:
     """Candidate pairs drawn from the whole buffer per query asked (B-Pref uses 10)."""
     promise_weight: float = 0.5
     """κ in the optimistic score: weight of the predicted return of the better segment."""
-    top_pairs: float = 0.0
+    top_pairs: float = 0.5
     """Share of the candidate pairs whose two segments are both drawn from the top
     `top_quantile` of the ensemble-mean predicted return (among a pool of random segments of
     the buffer), so that a round can rank the best behaviour found against itself; the rest are
     random pairs, and all are ranked together by `method`. Random pairs seldom hold two of the
     few best segments, and where the learned reward is flat at the top (a part-shut door worth
     as much as a shut one, docs/benchmarks.md Session 28) the members agree there, so the labels
-    never tell those states apart. 0 (the default): every candidate pair is random."""
+    never tell those states apart. Half (the default since session 49, from `ubp2-top`), so the
+    other half still ranks the rest of the buffer; 0: every candidate pair is random (MBP, the
+    baselines and `ubp2-plain`)."""
     top_quantile: float = 0.1
     """The top fraction of the predicted return that `top_pairs` draws from."""
 
@@ -198,8 +200,12 @@ class OptimConfig:
     outputs, so without it the members saturate at the tanh ceiling wherever the best labelled
     segments are, can no longer rank those states and agree there (docs/algorithm.md,
     measured in docs/benchmarks.md). 0 turns it off (the default before session 6)."""
-    reward_epochs: int = 100
-    """Passes over the labelled pairs after each round of new labels (stops early at 97%)."""
+    reward_epochs: int = 10
+    """Most passes over the labelled pairs after each round of new labels (stops early at 97%).
+    10, the baselines' bound (B-Pref's Meta-World scripts), since session 49: a teacher that
+    errs keeps the fit under its 97% stop, so 100 passes (the default before, `ubp2-plain`) fit
+    the wrong labels (door-close, ε-mistake: held-out accuracy 0.79 after 10 passes of an offline
+    re-fit, 0.70 after 100, docs/benchmarks.md Session 41)."""
     reward_trains_encoder: bool = True
     """Let those passes update the encoder as well as the reward heads."""
     value_targets: Literal["shared", "per_member"] = "shared"
@@ -208,7 +214,7 @@ class OptimConfig:
     ensemble mean and its own target's deviation from the target mean, so the members' mean
     target is unchanged while their spread carries the reward members' disagreement over the
     long run (docs/algorithm.md)."""
-    reward_after_switch: Literal["follow", "frozen", "refit", "refit_min", "oracle"] = "follow"
+    reward_after_switch: Literal["follow", "frozen", "refit", "refit_min", "oracle"] = "refit_min"
     """What gives the TD target its reward once the budget is spent. 'follow': the live reward
     heads on the live encoder, kept on the labels by the BT term as the encoder moves. 'frozen':
     a copy of the encoder and reward heads taken at the switch (the reward that was measured
@@ -221,7 +227,8 @@ class OptimConfig:
     fresh heads can be flat at the top where the grown ones rank (docs/benchmarks.md, Session
     45: one ε-mistake seed gained, the other lost). 'refit_min': as 'refit', but each step's
     reward is the lower of the re-fitted copy's and the live heads' (ensemble means), so a state
-    pays what both rank it (an experiment, the same section).
+    pays what both rank it (Session 46; UBP2's default since session 49, 'follow' before and in
+    `ubp2-plain`; labels after the switch need 'follow').
     'oracle', a diagnostic and never a result: the task's true reward from the replay buffer
     (times `oracle_reward_scale`), which no preference learner has; it bounds from above what
     the agent's value and policy learning could make of its buffer after the switch."""
@@ -337,6 +344,14 @@ class BaselineConfig:
     """MRN: weight of the outer (preference) loss of the meta update."""
 
 
+PREDATING: dict[str, dict[str, Any]] = {
+    "query": {"top_pairs": 0.0},
+    "optim": {"reward_after_switch": "follow"},
+}
+"""What a stored config (a run's config.json) that lacks one of these settings ran with: it
+predates the setting, and so ran as its value here does, not as today's default does."""
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     method: str = "ubp2"
@@ -359,8 +374,8 @@ class AgentConfig:
             model=ModelConfig(**data["model"]),
             planner=PlannerConfig(**data["planner"]),
             bonus=BonusConfig(**data["bonus"]),
-            query=QueryConfig(**data["query"]),
-            optim=OptimConfig(**data["optim"]),
+            query=QueryConfig(**(PREDATING["query"] | data["query"])),
+            optim=OptimConfig(**(PREDATING["optim"] | data["optim"])),
             baseline=BaselineConfig(**data.get("baseline", {})),  # absent before the baselines
         )
 
@@ -475,24 +490,23 @@ NOVELTY_COEF = 0.1
 """β_n of the `ubp2-novelty` preset: the value tried on door-close seed 1 (docs/benchmarks.md,
 Session 22)."""
 
-TOP_PAIRS = 0.5
-"""Share of `ubp2-top`'s candidate pairs drawn from the top of the predicted return (both
-segments): half, so that the other half still ranks the rest of the buffer."""
+PLAIN: dict[str, Any] = {"top_pairs": 0.0, "reward_epochs": 100, "reward_after_switch": "follow"}
+"""UBP2's reward-learning settings before session 49, when its defaults became `ubp2-top`'s half
+of the candidate pairs from the top (`QueryConfig.top_pairs`), at most 10 fit passes a round
+(`OptimConfig.reward_epochs`) and 'refit_min' after the switch (docs/benchmarks.md, Session 49).
+The `-plain` presets and the experiments run on them keep these, so their committed runs are
+what the presets give."""
 
-SHORT_REWARD_EPOCHS = 10
-"""Most reward-fit passes per round in `ubp2-top-fit10`: the baselines' bound (B-Pref's Meta-World
-scripts). A teacher that errs keeps the fit under its 97% stop, so UBP2's 100 passes fit the
-wrong labels (door-close, ε-mistake: held-out accuracy 0.79 after 10 passes of an offline re-fit,
-0.70 after 100, Session 41; seed 0 ends at 1.00 with 10 and at 0.67 with 100, Session 42)."""
+PLAIN_PRESETS = ("ubp2-plain", "mbp-plain", "ubp2-novelty", "ubp2-pretrain")
+"""The presets on `PLAIN`'s settings."""
 
-TOP_PRESETS: dict[str, str | None] = {
-    "ubp2-top": None,
-    "ubp2-top-fit10": None,
-    "ubp2-top-refit": "refit",
-    "ubp2-top-refitmin": "refit_min",
+TOP_PRESETS: dict[str, dict[str, Any]] = {
+    "ubp2-top": {"reward_epochs": 100, "reward_after_switch": "follow"},
+    "ubp2-top-fit10": {"reward_after_switch": "follow"},
+    "ubp2-top-refit": {"reward_after_switch": "refit"},
 }
-"""The `ubp2-top` family and the `reward_after_switch` each sets (None: the default, keep
-training). All but `ubp2-top` fit the reward for `SHORT_REWARD_EPOCHS` passes per round."""
+"""The `ubp2-top` experiments of Sessions 36–45 that led to UBP2's defaults, and what each
+keeps of `PLAIN` or sets (the candidate pairs from the top are UBP2's default)."""
 
 PRETRAIN_NOVELTY_COEF = 1.0
 """β_n of the `ubp2-pretrain` preset: the novelty is the TD target's only reward until the first
@@ -500,8 +514,15 @@ labels, so its weight sets only the value's scale; 1 puts a step's novelty (abou
 in the range of the learned reward that follows (tanh members)."""
 
 METHOD_PRESETS: dict[str, str] = {
-    "ubp2": "UBP2: optimistic planning with auto-tuned bonuses and optimistic queries",
-    "mbp": "MBP: the same agent with every β = 0 and disagreement queries",
+    "ubp2": "UBP2: optimistic planning with auto-tuned bonuses and optimistic queries, half the "
+    "candidate pairs from the top of the predicted return, at most 10 reward-fit passes a round, "
+    "and after the switch the lower of re-fitted and live reward heads (docs/algorithm.md)",
+    "ubp2-plain": "UBP2 as it ran until session 49: every candidate pair random, at most 100 "
+    "reward-fit passes a round, the live reward heads after the switch",
+    "mbp": "MBP: the same agent with every β = 0, disagreement queries and every candidate pair "
+    "random",
+    "mbp-plain": "MBP as it ran until session 49: mbp with ubp2-plain's 100 fit passes and live "
+    "reward heads after the switch",
     "no-reward-bonus": "UBP2 without the reward-uncertainty bonus (β_r = 0)",
     "no-dynamics-bonus": "UBP2 without the dynamics-uncertainty bonus (β_d = 0)",
     "no-value-bonus": "UBP2 without the value-uncertainty bonus (β_v = 0)",
@@ -513,22 +534,19 @@ METHOD_PRESETS: dict[str, str] = {
     "horizon-3": "UBP2 with planning horizon 3 (the default, named for ablation grids)",
     "horizon-5": "UBP2 with planning horizon 5",
     "half-budget": "UBP2 with half the preference budget (and half the queries per round)",
-    "ubp2-novelty": "UBP2 plus a k-NN state-novelty reward in the value target while planning "
-    "(β_n = 0.1, faded with the budget; an experiment, docs/benchmarks.md Session 22)",
-    "ubp2-pretrain": "UBP2 after PEBBLE's unsupervised pre-training: 1,000 random env steps, "
-    "then planning on a k-NN state-novelty value alone until the first query round at 10,000 "
-    "(an experiment, docs/benchmarks.md Session 31)",
-    "ubp2-top": "UBP2 with half its candidate query pairs drawn from the top tenth of the "
+    "ubp2-novelty": "ubp2-plain plus a k-NN state-novelty reward in the value target while "
+    "planning (β_n = 0.1, faded with the budget; an experiment, docs/benchmarks.md Session 22)",
+    "ubp2-pretrain": "ubp2-plain after PEBBLE's unsupervised pre-training: 1,000 random env "
+    "steps, then planning on a k-NN state-novelty value alone until the first query round at "
+    "10,000 (an experiment, docs/benchmarks.md Session 31)",
+    "ubp2-top": "ubp2-plain with half its candidate query pairs drawn from the top tenth of the "
     "predicted return, both segments, so labels rank the best behaviour found against itself "
-    "(an experiment, docs/benchmarks.md Session 36)",
+    "(an experiment, docs/benchmarks.md Session 36; UBP2's default since session 49)",
     "ubp2-top-fit10": "ubp2-top with at most 10 reward-fit passes per query round (the "
     "baselines' count) instead of 100 (an experiment, docs/benchmarks.md Session 42)",
     "ubp2-top-refit": "ubp2-top-fit10 with the TD reward after the switch from fresh reward heads "
     "fitted on the labels, at the switch and every round's env steps after "
     "(--reward-after-switch refit; an experiment, docs/benchmarks.md Session 45)",
-    "ubp2-top-refitmin": "ubp2-top-fit10 with each step's TD reward after the switch the lower of "
-    "the re-fitted heads' mean and the live heads' mean "
-    "(--reward-after-switch refit_min; an experiment, docs/benchmarks.md Session 46)",
     **BASELINE_PRESETS,
 }
 
@@ -543,8 +561,11 @@ def apply_method(
     if method not in METHOD_PRESETS:
         raise unknown_choice("method", method, METHOD_PRESETS)
     bonus, query, planner, optim = config.bonus, config.query, config.planner, config.optim
-    if method == "mbp":
-        bonus, query = _fixed_zero(bonus), replace(query, method="disagreement")
+    if method in PLAIN_PRESETS:
+        query, optim = _plain(query, optim)
+    if method in ("mbp", "mbp-plain"):  # no optimism: nor in the candidate pairs
+        bonus = _fixed_zero(bonus)
+        query = replace(query, method="disagreement", top_pairs=0.0)
     elif method == "no-reward-bonus":
         bonus = replace(bonus, use_reward_bonus=False)
     elif method == "no-dynamics-bonus":
@@ -567,20 +588,34 @@ def apply_method(
         optim = replace(optim, novelty_coef=NOVELTY_COEF)
     elif method == "ubp2-pretrain":
         optim = replace(optim, novelty_coef=PRETRAIN_NOVELTY_COEF, novelty_schedule="pretrain")
-        config = _pretraining_schedule(config, given)
+        config = _pretraining_schedule(replace(config, query=query), given)
         query = config.query
     elif method in TOP_PRESETS:
-        query = replace(query, top_pairs=TOP_PAIRS)
-        if method != "ubp2-top":
-            optim = replace(optim, reward_epochs=SHORT_REWARD_EPOCHS)
-        if TOP_PRESETS[method] is not None:
-            optim = replace(optim, reward_after_switch=TOP_PRESETS[method])
+        optim = replace(optim, **TOP_PRESETS[method])
     elif method in BASELINE_PRESETS:
         config = _baseline_schedule(config, given)
-        query = replace(config.query, method="disagreement")
+        query = replace(config.query, method="disagreement", top_pairs=0.0)  # B-Pref's pairs
+    if optim.reward_after_switch == OptimConfig.reward_after_switch and (
+        method in BASELINE_PRESETS or query.labels_after_switch
+    ):
+        # the default re-fitted minimum is UBP2/MBP's, and labels after the switch train the
+        # live heads, which the value then follows; anything else given is refused (`validate`)
+        optim = replace(optim, reward_after_switch="follow")
     return replace(
         config, method=method, bonus=bonus, query=query, planner=planner, optim=optim
     ).validate()
+
+
+def _plain(query: QueryConfig, optim: OptimConfig) -> tuple[QueryConfig, OptimConfig]:
+    """`query` and `optim` with `PLAIN`'s reward-learning settings."""
+    return (
+        replace(query, top_pairs=PLAIN["top_pairs"]),
+        replace(
+            optim,
+            reward_epochs=PLAIN["reward_epochs"],
+            reward_after_switch=PLAIN["reward_after_switch"],
+        ),
+    )
 
 
 def _baseline_schedule(config: AgentConfig, given: frozenset[str]) -> AgentConfig:

@@ -141,7 +141,7 @@ def test_sigterm_stops_train_at_the_episode_end_with_a_checkpoint_there(tmp_path
 def test_train_rejects_an_unknown_method_in_one_line(tmp_path):
     done = _ubp2("train", "--task", "toy-reach", "--method", "magic", cwd=tmp_path)
     assert done.returncode == 2
-    assert done.stderr.count("\n") == 1 and "ubp2, mbp" in done.stderr
+    assert done.stderr.count("\n") == 1 and "ubp2, ubp2-plain, mbp" in done.stderr
 
 
 def test_explicit_flags_survive_a_methods_schedule():
@@ -181,11 +181,12 @@ def test_ablation_switches_reach_the_bonus_config():
     assert _train_config(args).optim.reward_logit_penalty == 0.0
     with pytest.raises(ConfigError, match="logit penalty"):
         _train_config(build_parser().parse_args(["train", "--reward-logit-penalty", "-1"]))
-    args = ["train", "--method", "ubp2-top-refitmin", "--refit-every-rounds", "5"]
+    args = ["train", "--refit-every-rounds", "5"]
     assert _train_config(build_parser().parse_args(args)).optim.refit_every_rounds == 5
     assert _train_config(build_parser().parse_args(["train"])).optim.refit_every_rounds == 1
     with pytest.raises(ConfigError, match="with follow nothing is re-fitted"):
-        _train_config(build_parser().parse_args(["train", "--refit-every-rounds", "5"]))
+        args = ["train", "--method", "ubp2-plain", "--refit-every-rounds", "5"]
+        _train_config(build_parser().parse_args(args))
 
 
 def test_reward_epochs_reach_every_method():
@@ -194,15 +195,32 @@ def test_reward_epochs_reach_every_method():
     def config(*flags):
         return _train_config(build_parser().parse_args(["train", "--task", "toy-reach", *flags]))
 
-    assert config().optim.reward_epochs == 100
+    assert config().optim.reward_epochs == 10
+    assert config("--method", "ubp2-plain").optim.reward_epochs == 100
+    assert config("--method", "mbp").optim.reward_epochs == 10
     assert config("--method", "pebble").baseline.reward_epochs == 10
     assert config("--reward-epochs", "7").optim.reward_epochs == 7
     assert config("--method", "rune", "--reward-epochs", "3").baseline.reward_epochs == 3
-    assert config("--method", "ubp2-top-fit10").optim.reward_epochs == 10
+    assert config("--method", "ubp2-top").optim.reward_epochs == 100
     # a flag wins over the preset
-    assert config("--method", "ubp2-top-fit10", "--reward-epochs", "4").optim.reward_epochs == 4
+    assert config("--method", "ubp2-plain", "--reward-epochs", "4").optim.reward_epochs == 4
     with pytest.raises(ConfigError, match="reward epochs"):
         config("--reward-epochs", "0")
+
+
+def test_labels_after_the_switch_keep_the_live_heads_unless_told_otherwise():
+    """Labels asked after the switch train the live reward heads, so with them the value
+    follows those heads instead of UBP2's default re-fitted minimum; naming another reward
+    after the switch with them stays an error that says why."""
+    from agent.cli import _train_config, build_parser
+
+    def optim(*flags):
+        return _train_config(build_parser().parse_args(["train", *flags])).optim
+
+    assert optim().reward_after_switch == "refit_min"
+    assert optim("--labels-after-switch", "50").reward_after_switch == "follow"
+    with pytest.raises(ConfigError, match="labels after the switch train the live reward heads"):
+        optim("--labels-after-switch", "50", "--reward-after-switch", "refit_min")
 
 
 def test_top_pairs_come_from_the_preset_or_the_flags_and_are_checked():
@@ -211,10 +229,11 @@ def test_top_pairs_come_from_the_preset_or_the_flags_and_are_checked():
     def query(*flags):
         return _train_config(build_parser().parse_args(["train", *flags])).query
 
-    assert query().top_pairs == 0.0 and query().top_quantile == 0.1
-    assert query("--method", "ubp2-top").top_pairs == 0.5
+    assert query().top_pairs == 0.5 and query().top_quantile == 0.1
+    for method in ("mbp", "ubp2-plain", "pebble"):
+        assert query("--method", method).top_pairs == 0.0
     # a flag wins over the preset
-    assert query("--method", "ubp2-top", "--top-pairs", "0.2").top_pairs == 0.2
+    assert query("--method", "mbp", "--top-pairs", "0.2").top_pairs == 0.2
     assert query("--top-pairs", "1", "--top-quantile", "0.05").top_quantile == 0.05
     with pytest.raises(ConfigError, match=r"top pairs must be a share from 0 to 1, got 1\.5"):
         query("--top-pairs", "1.5")

@@ -147,6 +147,8 @@ def test_run_respects_the_budget_switches_to_the_policy_and_logs_everything(tmp_
 
 def test_labels_kept_for_after_the_switch_are_asked_while_the_policy_acts(tmp_path):
     config = _short_config(env_steps=1000, budget=40, labels_after_switch=20)
+    # those labels train the live heads (`apply_method` makes the same change of the default)
+    config = replace(config, optim=replace(config.optim, reward_after_switch="follow"))
     trainer = Trainer(config, tmp_path, TeacherFeedback(make_teacher("oracle", seed=0)))
     summary = trainer.run()
     rows = _rows(tmp_path)
@@ -497,7 +499,11 @@ def test_kept_checkpoints_let_a_new_run_branch_with_other_settings(tmp_path):
     # past its switch (at 400), 20 more kept for π are asked in the round at 600
     more = tmp_path / "more"
     branch(kept[0], more)
-    bigger = replace(config, query=replace(config.query, budget=50, labels_after_switch=20))
+    bigger = replace(
+        config,
+        query=replace(config.query, budget=50, labels_after_switch=20),
+        optim=replace(config.optim, reward_after_switch="follow"),  # those labels need it
+    )
     summary = Trainer(bigger, more, TeacherFeedback(make_teacher("oracle", 0)), resume=True).run()
     assert summary["queries_asked"] == summary["labels_used"] == 50
     switched = json.loads((source / "summary.json").read_text())["budget_switch_env_step"]
