@@ -541,7 +541,7 @@ METHOD_PRESETS: dict[str, str] = {
     "10,000 (an experiment, docs/benchmarks.md Session 31)",
     "ubp2-top": "ubp2-plain with half its candidate query pairs drawn from the top tenth of the "
     "predicted return, both segments, so labels rank the best behaviour found against itself "
-    "(an experiment, docs/benchmarks.md Session 36; UBP2's default since session 49)",
+    "(an experiment, docs/benchmarks.md Session 36; those pairs are UBP2's since session 49)",
     "ubp2-top-fit10": "ubp2-top with at most 10 reward-fit passes per query round (the "
     "baselines' count) instead of 100 (an experiment, docs/benchmarks.md Session 42)",
     "ubp2-top-refit": "ubp2-top-fit10 with the TD reward after the switch from fresh reward heads "
