@@ -11,6 +11,7 @@ seeds, so that a new task's first runs do not hide the comparison on the finishe
 from __future__ import annotations
 
 import csv
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -542,7 +543,7 @@ def _plot(
 
     fig = _figure(per_task, overall, finished)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # the legends below the panels included
     plt.close(fig)
 
 
@@ -565,12 +566,21 @@ def _figure(
     if any(overall.values()):
         panels = [("all tasks", overall), *panels]
     methods = sorted({_method(label) for _, curves in panels for label in curves}, key=_method_key)
-    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    # the default ten, then tab20's lighter ten, so that up to 20 methods differ in colour
+    cycle = [
+        *plt.rcParams["axes.prop_cycle"].by_key()["color"],
+        *(matplotlib.colors.to_hex(c) for c in matplotlib.colormaps["tab20"].colors[1::2]),
+    ]
     # the methods of ORDER keep their colours from one report to the next; presets take the rest
     named = [*ORDER, *(m for m in methods if m not in ORDER)]
     colour = {method: cycle[i % len(cycle)] for i, method in enumerate(named)}
+    legend_rows = max(math.ceil(len([c for c in curves.values() if c]) / 2) for _, curves in panels)
     fig, axes = plt.subplots(
-        1, len(panels), figsize=(4.6 * len(panels), 3.6), squeeze=False, sharey=True
+        1,
+        len(panels),
+        figsize=(4.6 * len(panels), 3.6 + 0.16 * legend_rows),
+        squeeze=False,
+        sharey=True,
     )
     for ax, (title, curves) in zip(axes[0], panels, strict=True):
         for label, c in curves.items():
@@ -591,7 +601,8 @@ def _figure(
         ax.set_xlabel("environment steps")
         ax.set_ylim(-0.05, 1.05)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        # below the panel, so that a task with many presets hides neither its curves nor title
+        ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.18))
     axes[0][0].set_ylabel("IQM evaluation success")
     fig.tight_layout()
     return fig

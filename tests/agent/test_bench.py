@@ -393,6 +393,20 @@ def test_a_method_keeps_its_colour_in_every_panel():
     assert styles["ubp2@mistake"] == "--" and styles["ubp2"] == "-"
 
 
+def test_a_panel_of_many_presets_tells_them_apart_with_its_legend_below_the_curves():
+    labels = [
+        "ubp2", "ubp2-plain", "mbp", "mbp-plain", "pebble", "rune", "mrn", "ubp2-top",
+        "ubp2-top-fit10", "ubp2-top-refit", "ubp2-novelty", "ubp2-pretrain", "horizon-5",
+    ]  # fmt: skip
+    curve = Curve([10_000, 20_000], np.full(2, 0.5), np.zeros(2), np.ones(2), 3)
+    fig = _figure({"door-close-v3": dict.fromkeys(labels, curve)}, {})
+    ax = fig.axes[0]
+    assert len({line.get_color() for line in ax.get_lines()}) == len(labels)
+    fig.canvas.draw()
+    legend, panel = ax.get_legend().get_window_extent(), ax.get_window_extent()
+    assert legend.y1 < panel.y0  # under the panel, not over its curves or its title
+
+
 def test_report_cli_writes_its_docs_section(tmp_path):
     results = tmp_path / "results"
     _fake_run(results, "door-close-v3", "ubp2", 0, [0.0, 1.0])
