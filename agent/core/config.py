@@ -344,12 +344,23 @@ class BaselineConfig:
     """MRN: weight of the outer (preference) loss of the meta update."""
 
 
-PREDATING: dict[str, dict[str, Any]] = {
+PLAIN: dict[str, dict[str, Any]] = {
     "query": {"top_pairs": 0.0},
-    "optim": {"reward_after_switch": "follow"},
+    "optim": {"reward_epochs": 100, "reward_after_switch": "follow"},
+}
+"""UBP2's reward-learning settings before session 49, when its defaults became `ubp2-top`'s half
+of the candidate pairs from the top (`QueryConfig.top_pairs`), at most 10 fit passes a round
+(`OptimConfig.reward_epochs`) and 'refit_min' after the switch (docs/benchmarks.md, Session 49).
+The `-plain` presets and the experiments run on them keep these, so their committed runs are
+what the presets give."""
+
+PREDATING: dict[str, dict[str, Any]] = {
+    "query": {"top_pairs": PLAIN["query"]["top_pairs"]},
+    "optim": {"reward_after_switch": PLAIN["optim"]["reward_after_switch"]},
 }
 """What a stored config (a run's config.json) that lacks one of these settings ran with: it
-predates the setting, and so ran as its value here does, not as today's default does."""
+predates the setting, and so ran as `PLAIN` does, not as today's default does (every config
+file has held `reward_epochs`)."""
 
 
 @dataclass(frozen=True)
@@ -490,13 +501,6 @@ NOVELTY_COEF = 0.1
 """β_n of the `ubp2-novelty` preset: the value tried on door-close seed 1 (docs/benchmarks.md,
 Session 22)."""
 
-PLAIN: dict[str, Any] = {"top_pairs": 0.0, "reward_epochs": 100, "reward_after_switch": "follow"}
-"""UBP2's reward-learning settings before session 49, when its defaults became `ubp2-top`'s half
-of the candidate pairs from the top (`QueryConfig.top_pairs`), at most 10 fit passes a round
-(`OptimConfig.reward_epochs`) and 'refit_min' after the switch (docs/benchmarks.md, Session 49).
-The `-plain` presets and the experiments run on them keep these, so their committed runs are
-what the presets give."""
-
 PLAIN_PRESETS = ("ubp2-plain", "mbp-plain", "ubp2-novelty", "ubp2-pretrain")
 """The presets on `PLAIN`'s settings."""
 
@@ -608,14 +612,7 @@ def apply_method(
 
 def _plain(query: QueryConfig, optim: OptimConfig) -> tuple[QueryConfig, OptimConfig]:
     """`query` and `optim` with `PLAIN`'s reward-learning settings."""
-    return (
-        replace(query, top_pairs=PLAIN["top_pairs"]),
-        replace(
-            optim,
-            reward_epochs=PLAIN["reward_epochs"],
-            reward_after_switch=PLAIN["reward_after_switch"],
-        ),
-    )
+    return replace(query, **PLAIN["query"]), replace(optim, **PLAIN["optim"])
 
 
 def _baseline_schedule(config: AgentConfig, given: frozenset[str]) -> AgentConfig:
