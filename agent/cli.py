@@ -113,6 +113,12 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         "above 97%% training accuracy (default 10; 100 in the -plain presets)",
     )
     ablations.add_argument(
+        "--reward-fit-from",
+        choices=["grown", "fresh"],
+        help="where each round's reward fit starts: the live heads as earlier rounds left them "
+        "(grown, the default) or freshly initialised heads (fresh); UBP2/MBP only",
+    )
+    ablations.add_argument(
         "--value-targets",
         choices=VALUE_TARGETS,
         help="TD targets of the Q members: one shared (default) or one per reward member",
@@ -294,6 +300,8 @@ def _train_config(args: argparse.Namespace):
         optim = replace(optim, reward_after_switch=args.reward_after_switch)
     if args.refit_every_rounds is not None:
         optim = replace(optim, refit_every_rounds=args.refit_every_rounds)
+    if args.reward_fit_from is not None:
+        optim = replace(optim, reward_fit_from=args.reward_fit_from)
     if args.reward_logit_penalty is not None:
         optim = replace(optim, reward_logit_penalty=args.reward_logit_penalty)
     if args.reward_pessimism is not None:

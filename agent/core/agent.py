@@ -485,7 +485,12 @@ class UBP2Agent:
         With `reward_trains_encoder` the encoder learns from the labels too (the joint update
         keeps it consistent with the dynamics afterwards); otherwise only the reward heads move.
         `on_epoch(epoch, training accuracy)` is called after each pass (for measurements).
+        With `reward_fit_from='fresh'` the heads start afresh, their Adam state cleared.
         """
+        if self.config.optim.reward_fit_from == "fresh":
+            self.model.reset_reward()
+            for p in self.model._reward.parameters():
+                self.optim.state.pop(p, None)
         metrics = self._fit_labels(
             self.model, buffer, self.config.optim.reward_trains_encoder, on_epoch
         )

@@ -208,6 +208,12 @@ class OptimConfig:
     re-fit, 0.70 after 100, docs/benchmarks.md Session 41)."""
     reward_trains_encoder: bool = True
     """Let those passes update the encoder as well as the reward heads."""
+    reward_fit_from: Literal["grown", "fresh"] = "grown"
+    """Where each round's fit starts. 'grown': from the live reward heads as the earlier rounds
+    and the joint updates' BT term left them. 'fresh': from freshly initialised heads (and their
+    Adam state cleared), so no earlier fit's overfitting carries over; the encoder is kept. An
+    experiment (docs/benchmarks.md, Session 52): at every door-close checkpoint probed, fresh
+    heads fitted on the same labels ranked held-out pairs better than the grown ones."""
     value_targets: Literal["shared", "per_member"] = "shared"
     """'shared': every Q member regresses on one TD target from the ensemble-mean reward
     (TD-MPC2). 'per_member': member k's target adds reward member k's deviation from the

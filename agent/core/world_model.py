@@ -46,8 +46,11 @@ class WorldModel(nn.Module):
         return EnsembleMLP(c.reward_members, za, c.hidden_dim, 1, c.layers, c.activation)
 
     def reset_reward(self) -> None:
-        """Fresh reward heads, initialised as at construction (the rest untouched)."""
-        self._reward = self._reward_heads()
+        """Fresh reward heads, initialised as at construction (the rest untouched), in place:
+        the parameters stay the same tensors, so an optimiser and a compiled graph that hold
+        them go on working."""
+        with torch.no_grad():
+            self._reward.load_state_dict(self._reward_heads().state_dict())
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """(B, obs_dim) -> (B, L)."""

@@ -184,6 +184,9 @@ def test_ablation_switches_reach_the_bonus_config():
     args = ["train", "--refit-every-rounds", "5"]
     assert _train_config(build_parser().parse_args(args)).optim.refit_every_rounds == 5
     assert _train_config(build_parser().parse_args(["train"])).optim.refit_every_rounds == 1
+    args = ["train", "--reward-fit-from", "fresh"]
+    assert _train_config(build_parser().parse_args(args)).optim.reward_fit_from == "fresh"
+    assert _train_config(build_parser().parse_args(["train"])).optim.reward_fit_from == "grown"
     with pytest.raises(ConfigError, match="with follow nothing is re-fitted"):
         args = ["train", "--method", "ubp2-plain", "--refit-every-rounds", "5"]
         _train_config(build_parser().parse_args(args))

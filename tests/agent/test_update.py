@@ -245,6 +245,41 @@ def test_a_refit_reward_is_fresh_heads_fitted_on_the_labels_over_the_live_encode
     )
 
 
+@pytest.mark.parametrize("fit_from", ["grown", "fresh"])
+def test_a_rounds_fit_starts_from_the_live_heads_or_fresh_ones_as_configured(monkeypatch, fit_from):
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    agent.config = replace(
+        agent.config,
+        optim=replace(agent.config.optim, reward_fit_from=fit_from, reward_epochs=50),
+    )
+    for _ in range(3):  # the joint optimiser holds Adam state for the reward heads
+        agent.update(buffer)
+    heads = list(agent.model._reward.parameters())
+    assert all(p in agent.optim.state for p in heads)
+    grown = copy.deepcopy(agent.model._reward.state_dict())
+    started_from = []
+    fit = agent._fit_labels
+
+    def spy(model, *args, **kwargs):
+        started_from.append(copy.deepcopy(model._reward.state_dict()))
+        return fit(model, *args, **kwargs)
+
+    monkeypatch.setattr(agent, "_fit_labels", spy)
+    torch.manual_seed(5)
+    fresh = agent.model._reward_heads().state_dict()
+    torch.manual_seed(5)
+    metrics = agent.train_reward(buffer)
+    expected = fresh if fit_from == "fresh" else grown
+    assert all(torch.equal(expected[k], started_from[0][k]) for k in expected)
+    assert metrics["reward_train_accuracy"] > 0.8
+    # the same tensors as before (the optimiser and a compiled graph keep working), and with
+    # 'fresh' no Adam moments left from the grown heads until the next update makes new ones
+    assert [p for p in agent.model._reward.parameters()] == heads
+    assert all((p in agent.optim.state) == (fit_from == "grown") for p in heads)
+    agent.update(buffer)
+    assert all(p in agent.optim.state for p in heads)
+
+
 def test_refit_min_takes_the_lower_of_the_copy_and_the_live_reward_each_step():
     agent, buffer = _agent_and_buffer(compile_update=False)
     o = replace(agent.config.optim, reward_after_switch="refit_min")
