@@ -119,6 +119,13 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         "(grown, the default) or freshly initialised heads (fresh); UBP2/MBP only",
     )
     ablations.add_argument(
+        "--reward-between-rounds",
+        choices=["joint", "fixed"],
+        help="what moves the reward heads between rounds while planning: the BT term of every "
+        "joint update (joint, the default) or nothing (fixed: only the rounds' fits, the BT "
+        "term back from the switch); UBP2/MBP only",
+    )
+    ablations.add_argument(
         "--value-targets",
         choices=VALUE_TARGETS,
         help="TD targets of the Q members: one shared (default) or one per reward member",
@@ -302,6 +309,8 @@ def _train_config(args: argparse.Namespace):
         optim = replace(optim, refit_every_rounds=args.refit_every_rounds)
     if args.reward_fit_from is not None:
         optim = replace(optim, reward_fit_from=args.reward_fit_from)
+    if args.reward_between_rounds is not None:
+        optim = replace(optim, reward_between_rounds=args.reward_between_rounds)
     if args.reward_logit_penalty is not None:
         optim = replace(optim, reward_logit_penalty=args.reward_logit_penalty)
     if args.reward_pessimism is not None:

@@ -3,11 +3,13 @@
 Loads a UBP2/MBP checkpoint (model, optimisers, buffer, labels), makes the round's fit as the
 trainer does (`UBP2Agent.train_reward`, encoder included as the run's config says) once from
 the live heads as the checkpoint holds them (`grown`) and once from freshly initialised heads
-(`fresh`, `--reward-fit-from fresh`), then runs the joint updates that the trainer makes
-until the next round (`--updates`, by default one round's agent steps) on the checkpoint's
-buffer, and prints the ensemble's agreement with the true reward on 2,000 random held-out
-pairs of buffer segments after the fit and every `--every` updates. No environment step is
-taken (the buffer does not grow as it would in the run), nothing is written.
+(`fresh`, `--reward-fit-from fresh`), then runs the joint updates that the trainer makes until
+the next round (`--updates`, by default one round's agent steps) on the checkpoint's buffer,
+with the BT term of those updates weighted as the run's config says or as each of
+`--reward-coefs` (0: the heads move only in the rounds' fits, while the encoder moves on), and
+prints the ensemble's agreement with the true reward on 2,000 random held-out pairs of buffer
+segments after the fit and every `--every` updates. No environment step is taken (the buffer
+does not grow as it would in the run), nothing is written.
 
     .venv/bin/python benchmarks/reward_drift.py \\
         benchmarks/results/learning/door-close-v3/ubp2@mistake/seed2 --checkpoint \\
@@ -50,6 +52,12 @@ def main() -> None:
     parser.add_argument(
         "--starts", nargs="+", choices=["grown", "fresh"], default=["grown", "fresh"]
     )
+    parser.add_argument(
+        "--reward-coefs",
+        type=float,
+        nargs="+",
+        help="weights of the joint updates' BT term to try (default: the run's)",
+    )
     parser.add_argument("--updates", type=int, help="default: one round's agent steps")
     parser.add_argument("--every", type=int, default=500)
     parser.add_argument("--seed", type=int, default=0)
@@ -67,11 +75,14 @@ def main() -> None:
     updates = args.updates or (
         base.query.round_every_env_steps // r.action_repeat * r.updates_per_agent_step
     )
-    for start in args.starts:
-        config = replace(base, optim=replace(base.optim, reward_fit_from=start))
+    coefs = args.reward_coefs or [base.optim.reward_coef]
+    for start, coef in [(s, c) for s in args.starts for c in coefs]:
+        optim = replace(base.optim, reward_fit_from=start, reward_coef=coef)
+        config = replace(base, optim=optim)
         agent, buffer = load_checkpoint(folder, config)
         torch.manual_seed(args.seed)
-        line = [f"{start:6s} before the fit {accuracy(agent, buffer, args.seed):.3f}"]
+        before = accuracy(agent, buffer, args.seed)
+        line = [f"{start:6s} BT weight {coef:g}, before the fit {before:.3f}"]
         fit = agent.train_reward(buffer)
         passes = fit["reward_epochs"]
         line.append(f"after it ({passes} passes) {accuracy(agent, buffer, args.seed):.3f}")

@@ -411,7 +411,7 @@ class UBP2Agent:
         else:
             obs_np, act_np = buffer.sample_sequences(o.batch_size, horizon, self.rng)
         pairs = ()
-        if len(self.labels):
+        if len(self.labels) and (self.switched or o.reward_between_rounds == "joint"):
             idx = self.rng.integers(len(self.labels), size=min(o.pair_batch, len(self.labels)))
             pairs = self._pair_tensors(buffer, idx)
         pick = torch.randperm(c.model.value_members)[:2]  # the two target-Q members of the TD

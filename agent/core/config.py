@@ -214,6 +214,16 @@ class OptimConfig:
     Adam state cleared), so no earlier fit's overfitting carries over; the encoder is kept. An
     experiment (docs/benchmarks.md, Session 52): at every door-close checkpoint probed, fresh
     heads fitted on the same labels ranked held-out pairs better than the grown ones."""
+    reward_between_rounds: Literal["joint", "fixed"] = "joint"
+    """What moves the reward heads between the rounds' fits while the agent plans. 'joint': the
+    BT term of every joint update (`pair_batch` labelled pairs, encoder too), so by the next
+    round the heads have seen each label hundreds of times. 'fixed': no BT term until the
+    switch, so only the rounds' fits move the heads (the encoder still moves with the other
+    losses); from the switch on the BT term is back, as with 'joint'. An experiment
+    (docs/benchmarks.md, Session 52): offline, on a door-close checkpoint, fresh heads' held-out
+    accuracy fell from 0.92 to 0.80 over a round's joint updates and stayed at 0.92 for 2,000 of
+    its 2,500 without the BT term (Adam's steps do not shrink with its weight, so a lower
+    `reward_coef` moves the heads as far)."""
     value_targets: Literal["shared", "per_member"] = "shared"
     """'shared': every Q member regresses on one TD target from the ensemble-mean reward
     (TD-MPC2). 'per_member': member k's target adds reward member k's deviation from the

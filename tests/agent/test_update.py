@@ -280,6 +280,28 @@ def test_a_rounds_fit_starts_from_the_live_heads_or_fresh_ones_as_configured(mon
     assert all(p in agent.optim.state for p in heads)
 
 
+@pytest.mark.parametrize("between", ["joint", "fixed"])
+def test_between_rounds_the_joint_update_trains_the_reward_heads_unless_fixed(between):
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    agent.config = replace(
+        agent.config, optim=replace(agent.config.optim, reward_between_rounds=between)
+    )
+
+    def heads_move() -> bool:
+        before = copy.deepcopy(agent.model._reward.state_dict())
+        encoder = copy.deepcopy(agent.model._encoder.state_dict())
+        agent.update(buffer)
+        after = agent.model._reward.state_dict()
+        assert any(
+            not torch.equal(encoder[k], v) for k, v in agent.model._encoder.state_dict().items()
+        )
+        return any(not torch.equal(before[k], after[k]) for k in before)
+
+    assert heads_move() == (between == "joint")  # while planning
+    agent.freeze_reward()  # the budget is spent: the BT term is back either way
+    assert heads_move()
+
+
 def test_refit_min_takes_the_lower_of_the_copy_and_the_live_reward_each_step():
     agent, buffer = _agent_and_buffer(compile_update=False)
     o = replace(agent.config.optim, reward_after_switch="refit_min")
