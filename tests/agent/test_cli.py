@@ -187,6 +187,11 @@ def test_ablation_switches_reach_the_bonus_config():
     args = ["train", "--reward-fit-from", "fresh"]
     assert _train_config(build_parser().parse_args(args)).optim.reward_fit_from == "fresh"
     assert _train_config(build_parser().parse_args(["train"])).optim.reward_fit_from == "grown"
+    args = ["train", "--reward-between-rounds", "fixed"]
+    assert _train_config(build_parser().parse_args(args)).optim.reward_between_rounds == "fixed"
+    assert (
+        _train_config(build_parser().parse_args(["train"])).optim.reward_between_rounds == "joint"
+    )
     with pytest.raises(ConfigError, match="with follow nothing is re-fitted"):
         args = ["train", "--method", "ubp2-plain", "--refit-every-rounds", "5"]
         _train_config(build_parser().parse_args(args))
