@@ -201,6 +201,19 @@ def test_a_reward_frozen_at_the_switch_gives_the_td_reward_and_survives_updates_
     assert torch.equal(resumed.segment_returns(buffer, starts, 10), at_switch)
 
 
+def _spy_fit_starts(agent: UBP2Agent, monkeypatch) -> list[dict]:
+    """The reward heads each `_fit_labels` call starts from, appended as the agent fits."""
+    started_from = []
+    fit = agent._fit_labels
+
+    def spy(model, *args, **kwargs):
+        started_from.append(copy.deepcopy(model._reward.state_dict()))
+        return fit(model, *args, **kwargs)
+
+    monkeypatch.setattr(agent, "_fit_labels", spy)
+    return started_from
+
+
 def test_a_refit_reward_is_fresh_heads_fitted_on_the_labels_over_the_live_encoder(monkeypatch):
     agent, buffer = _agent_and_buffer(compile_update=False)
     agent.config = replace(
@@ -214,14 +227,7 @@ def test_a_refit_reward_is_fresh_heads_fitted_on_the_labels_over_the_live_encode
     agent.train_reward(buffer)
     agent.labels.load_state_dict(state)
     live = copy.deepcopy(agent.model.state_dict())
-    started_from = []
-    fit = agent._fit_labels
-
-    def spy(model, *args, **kwargs):
-        started_from.append(copy.deepcopy(model._reward.state_dict()))
-        return fit(model, *args, **kwargs)
-
-    monkeypatch.setattr(agent, "_fit_labels", spy)
+    started_from = _spy_fit_starts(agent, monkeypatch)
     torch.manual_seed(3)
     fresh = agent.model._reward_heads().state_dict()
     torch.manual_seed(3)
@@ -257,14 +263,7 @@ def test_a_rounds_fit_starts_from_the_live_heads_or_fresh_ones_as_configured(mon
     heads = list(agent.model._reward.parameters())
     assert all(p in agent.optim.state for p in heads)
     grown = copy.deepcopy(agent.model._reward.state_dict())
-    started_from = []
-    fit = agent._fit_labels
-
-    def spy(model, *args, **kwargs):
-        started_from.append(copy.deepcopy(model._reward.state_dict()))
-        return fit(model, *args, **kwargs)
-
-    monkeypatch.setattr(agent, "_fit_labels", spy)
+    started_from = _spy_fit_starts(agent, monkeypatch)
     torch.manual_seed(5)
     fresh = agent.model._reward_heads().state_dict()
     torch.manual_seed(5)
