@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -465,7 +466,12 @@ def _add_bench_commands(sub) -> None:
     learning.set_defaults(run=_cmd_bench_learning)
     report = kinds.add_parser("report", help="IQM success curves, tables and plots")
     report.add_argument("--results", type=Path, default=Path("benchmarks/results/learning"))
-    report.add_argument("--plot", type=Path, default=Path("docs/img/learning.png"))
+    report.add_argument(
+        "--plot",
+        type=Path,
+        help="the PNG of the curves (default: img/learning.png beside the --write-docs file, "
+        "else learning.png beside --results)",
+    )
     report.add_argument("--reps", type=int, default=2000, help="bootstrap replications")
     report.add_argument(
         "--write-docs",
@@ -588,7 +594,13 @@ def _cmd_bench_report(args: argparse.Namespace) -> int:
 
     try:
         reevaluated = args.reevaluated or args.results.parent / "reevaluate"
-        text = build(args.results, args.plot, args.reps, reevaluated)
+        if args.write_docs:  # the Markdown links the plot relative to the file it lands in
+            plot = args.plot or args.write_docs.parent / "img" / "learning.png"
+            link = Path(os.path.relpath(plot, args.write_docs.parent)).as_posix()
+        else:  # printed only: beside the results, not over this repository's docs
+            plot = args.plot or args.results.parent / "learning.png"
+            link = plot.as_posix()
+        text = build(args.results, plot, args.reps, reevaluated, link)
     except FileNotFoundError as exc:
         raise ConfigError(str(exc)) from exc
     print(text)

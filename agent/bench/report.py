@@ -212,10 +212,15 @@ def _at(c: Curve | None, step: int) -> str:
 
 
 def build(
-    results: Path, plot: Path | None, reps: int = 2000, reevaluated: Path | None = None
+    results: Path,
+    plot: Path | None,
+    reps: int = 2000,
+    reevaluated: Path | None = None,
+    link: str | None = None,
 ) -> str:
-    """The report as Markdown; also draws `plot` (PNG) when given, and adds the table of
-    `ubp2 bench reevaluate`'s figures when `reevaluated` holds any."""
+    """The report as Markdown; also draws `plot` (PNG) when given, linked as `link` (default
+    `img/<its name>`), and adds the table of `ubp2 bench reevaluate`'s figures when
+    `reevaluated` holds any."""
     everything = load(results)
     if not everything.runs:
         raise FileNotFoundError(f"no runs under {results}")
@@ -338,7 +343,8 @@ def build(
             lines.append(f"| {r.task} | {r.label} | {r.seed} | {r.env_steps:,} | {evals} |")
     if plot is not None:
         _plot(per_task, overall, plot, finished)
-        lines += ["", f"![IQM success against environment steps](img/{plot.name})"]
+        link = link or f"img/{plot.name}"
+        lines += ["", f"![IQM success against environment steps]({link})"]
     return "\n".join(lines)
 
 

@@ -429,7 +429,27 @@ def test_report_cli_writes_its_docs_section(tmp_path):
     # re-evaluations are looked for beside --results, not in this repository's folder
     assert "Re-evaluated" not in text
     assert text.endswith("<!-- learning:end -->\ntail\n")
+    assert "](l.png)" in text and (tmp_path / "l.png").exists()
     assert main(["bench", "report", "--results", str(tmp_path / "none")]) == 2
+
+
+def test_report_cli_draws_its_plot_beside_the_file_it_writes_or_beside_the_results(
+    tmp_path, capsys, monkeypatch
+):
+    results = tmp_path / "runs" / "learning"
+    _fake_run(results, "door-close-v3", "ubp2", 0, [0.0, 1.0])
+    monkeypatch.chdir(tmp_path)  # a plot under ./docs/img would be this repository's
+    assert main(["bench", "report", "--results", str(results), "--reps", "50"]) == 0
+    plot = tmp_path / "runs" / "learning.png"
+    assert plot.stat().st_size > 10_000 and f"]({plot.as_posix()})" in capsys.readouterr().out
+    assert not (tmp_path / "docs").exists()
+    doc = tmp_path / "site" / "benchmarks.md"
+    doc.parent.mkdir()
+    doc.write_text("<!-- learning:begin -->\n<!-- learning:end -->\n")
+    args = ["bench", "report", "--results", str(results), "--reps", "50", "--write-docs", str(doc)]
+    assert main(args) == 0
+    assert (doc.parent / "img" / "learning.png").exists()
+    assert "](img/learning.png)" in doc.read_text()
 
 
 # --- the grid -------------------------------------------------------------------------------
