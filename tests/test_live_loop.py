@@ -3,18 +3,18 @@ agent`, tiny settings on the toy task, real clips) and the scripted teacher (`ub
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import signal
 import sqlite3
-import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+import torch
 
 from tests.service_helpers import ROOT, Service
 
@@ -79,6 +79,38 @@ def _check_run(svc: Service, out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
+def _reward_on_labels(out: Path) -> tuple[float, float, float]:
+    """From the run's last checkpoint: the share of its labels that agree with the true returns
+    of their two segments in its buffer, and the shares the learned and an untrained reward
+    model rank as the labels do (ties in true return left out)."""
+    from agent.core.buffer import ReplayBuffer
+    from agent.core.config import AgentConfig
+    from agent.envs import make_env
+    from agent.train import build_agent
+
+    config = AgentConfig.from_dict(json.loads((out / "config.json").read_text()))
+    spec = make_env(config.run.task, 0, config.run.action_repeat).spec
+    learned = build_agent(spec.obs_dim, spec.action_dim, config)
+    untrained = build_agent(spec.obs_dim, spec.action_dim, config)
+    learned.load_state_dict(torch.load(out / "checkpoint" / "agent.pt", weights_only=False))
+    buffer = ReplayBuffer(
+        config.run.env_steps + 1, spec.obs_dim, spec.action_dim, spec.snapshot_dim
+    )
+    buffer.load(out / "checkpoint" / "buffer.npz")
+    first, second, targets, _ = learned.labels.arrays()
+    length = learned.labels.length
+    true = buffer.oracle_segment_returns(np.concatenate([first, second]), length)
+    diff = true[len(first) :] - true[: len(first)]
+    decided = np.abs(diff) > 1e-6
+    agree = float(np.mean((diff[decided] > 0) == (targets[decided] == 1.0)))
+    first, second = first[decided], second[decided]
+    return (
+        agree,
+        learned.reward_accuracy(buffer, first, second, length),
+        untrained.reward_accuracy(buffer, first, second, length),
+    )
+
+
 @pytest.mark.timeout(600)  # above the agent's own 400 s wait, whose message says why
 def test_agent_learns_from_the_teacher_through_the_service(loop):
     svc, tokens, tmp = loop
@@ -86,25 +118,18 @@ def test_agent_learns_from_the_teacher_through_the_service(loop):
     assert agent.wait(timeout=400) == 0, (tmp / "agent.log").read_text()[-3000:]
     summary = _check_run(svc, tmp / "run")
     assert summary["labels_used"] > 30
-    # Agreement with the true reward on 500 held-out pairs drawn from the buffer as it is at
-    # each evaluation. The untrained reward model scores 0.70 on this task (the first
-    # evaluation, before any label). One evaluation is a noisy figure: the pairs come from a
-    # buffer that changes as the agent acts, and the labels that have arrived by then depend
-    # on timing. In 20 in-process runs (seeds 1-10 with the reward following the encoder
-    # after the switch, seeds 0-9 frozen at it) the last evaluation fell below 0.8 in 5; one
-    # frozen reward scored 0.86, then 0.77 on the buffer 500 steps later; and a run through
-    # the service once ended at 0.61 with 100 labels. Every one of those runs reached 0.85 at
-    # some evaluation with labels, and none had its median below 0.81. With the service's
-    # answers read the wrong way round, no evaluation reaches 0.8.
-    evals = [
-        r for r in csv.DictReader((tmp / "run" / "metrics.csv").open()) if r["reward_accuracy"]
-    ]
-    untrained = float(evals[0]["reward_accuracy"])
-    assert evals[0]["labels_used"] == "0"
-    learned = [float(r["reward_accuracy"]) for r in evals if int(r["labels_used"]) >= 20]
-    assert len(learned) >= 4, evals
-    assert max(learned) > max(0.8, untrained + 0.1), (learned, untrained)
-    assert statistics.median(learned) > untrained + 0.05, (learned, untrained)
+    # The labels the agent trained on, read back from its last checkpoint. Every one says what
+    # the oracle teacher saw through the service: the segment with the higher true return in the
+    # agent's own buffer (read the wrong way round, or matched to the wrong pair, this falls to
+    # about 0 or 0.5). The learned reward ranks the labelled pairs as the labels do far more
+    # often than an untrained one: in 10 in-process runs (seeds 0-9, 100 labels) it agreed
+    # with 0.84-0.94 of them and an untrained model with 0.40-0.61 (gap at least 0.23).
+    # Agreement on held-out buffer pairs is not asserted here: it is a noisy figure at 3,000
+    # steps (0.63-0.92 on 5,000 pairs of the last buffer in those runs; a run through the
+    # service once peaked at 0.78), and tests/agent/test_learning.py checks it on a fixed seed.
+    agree, learned, untrained = _reward_on_labels(tmp / "run")
+    assert agree == 1.0, agree
+    assert learned > 0.75 and learned > untrained + 0.15, (learned, untrained)
     # every pair's clips were rendered and stored (identical clips are stored once)
     with sqlite3.connect(svc.data_dir / "ubp2.sqlite3") as conn:
         used = conn.execute(
@@ -133,3 +158,4 @@ def test_killing_the_service_and_the_agent_loses_and_doubles_nothing(loop):
     assert agent.wait(timeout=400) == 0, (tmp / "agent.log").read_text()[-3000:]
     assert "resuming from" in (tmp / "agent.log").read_text()
     _check_run(svc, out)
+    assert _reward_on_labels(out)[0] == 1.0  # each label still on the pair it answered
