@@ -1,0 +1,232 @@
+"""Which reward model generalises from a run's labels: UBP2's latent heads or B-Pref's ensemble.
+
+From a kept checkpoint (`RUN/checkpoints/envNNNNNNN`), with the labels it holds:
+- fresh UBP2 reward heads on the checkpoint's encoder, held fixed (the heads-only fit of
+  `UBP2Agent._fit_labels`, which stops once its training accuracy passes 97%), and
+- B-Pref's reward ensemble on raw observations and actions (PEBBLE's `RewardEnsemble`, the
+  baselines' sizes and learning rate, no 97% stop),
+each fitted for 1, 3, 10, 30 and 100 passes, with the agreement with the true reward on 2,000
+random pairs of the checkpoint's buffer (as `reward_accuracy`) and the training accuracy after
+each; and fresh latent heads regressed on the reward of buffer steps of the B-Pref ensemble as
+it was after 10 passes, the baselines' bound (distilled), with their agreement on the pairs.
+`--flip-rate E` fits the heads under the flip-noise likelihood P(label) = E + (1 − 2E) ·
+sigmoid(R¹ − R⁰), which bounds what a label the model contradicts can cost.
+
+    .venv/bin/python benchmarks/reward_input_probe.py RUN/checkpoints/env0050000 [--flip-rate 0.1]
+
+`--screen RUN` asks instead whether a round's wrong labels could be told apart before they are
+fitted: for each pair of consecutive kept checkpoints, the labels the later one added, scored by
+the earlier one's live heads (the ensemble mean's probability of the answer given), and how many
+of those below 0.1, 0.2 and 0.3 contradict the true returns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import itertools
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import agent.core.agent as agent_module
+from agent.baselines.reward_model import RewardEnsemble, fit_reward_ensemble
+from agent.core import queries
+from agent.core.buffer import ReplayBuffer
+from agent.core.config import AgentConfig
+from agent.envs import make_env
+from agent.train import build_agent
+
+PASSES = (1, 3, 10, 30, 100)
+HELDOUT_PAIRS = 2000
+DISTIL_STEPS, DISTIL_BATCH = 2000, 1024
+
+
+def _load(run: Path):
+    config = AgentConfig.from_dict(json.loads((run / "config.json").read_text()))
+    config = replace(config, optim=replace(config.optim, compile=False))
+    spec = make_env(config.run.task, 0, config.run.action_repeat).spec
+    return config, spec, build_agent(spec.obs_dim, spec.action_dim, config)
+
+
+def _buffer(spec, checkpoint: Path) -> ReplayBuffer:
+    with np.load(checkpoint / "buffer.npz") as data:
+        size = len(data["episode"])
+    buffer = ReplayBuffer(size, spec.obs_dim, spec.action_dim, spec.snapshot_dim)
+    buffer.load(checkpoint / "buffer.npz")
+    return buffer
+
+
+def _wrong(buffer: ReplayBuffer, first, second, targets, length: int) -> np.ndarray:
+    """Whether each decided label contradicts its segments' true returns."""
+    true = buffer.oracle_segment_returns(np.concatenate([first, second]), length)
+    m = len(first)
+    return (targets != 0.5) & ((true[m:] > true[:m]).astype(np.float32) != targets)
+
+
+def _flip_noise_loss(rate: float):
+    def loss(first_returns, second_returns, targets, weights=None):
+        p = rate + (1 - 2 * rate) * torch.sigmoid(second_returns - first_returns)
+        t = targets.expand_as(p)
+        losses = -(t * torch.log(p) + (1 - t) * torch.log1p(-p))
+        if weights is None:
+            return losses.mean(dim=1).sum()
+        return ((losses * weights).sum(dim=1) / weights.sum(dim=1).clamp_min(1.0)).sum()
+
+    return loss
+
+
+def fit(checkpoint: Path, flip_rate: float) -> dict:
+    config, spec, agent = _load(checkpoint.parent.parent)
+    agent.load_state_dict(torch.load(checkpoint / "agent.pt", weights_only=False))
+    buffer = _buffer(spec, checkpoint)
+    labels, length = agent.labels, agent.labels.length
+    first, second, targets, _ = labels.arrays()
+    a, b = buffer.sample_pairs(HELDOUT_PAIRS, length, np.random.default_rng(5))
+
+    def heldout(returns_of) -> float:
+        return round(queries.reward_accuracy(buffer, returns_of, a, b, length), 3)
+
+    heads = copy.deepcopy(agent.model)
+    heads.reset_reward()
+
+    def head_returns(starts, n):
+        obs, actions = buffer.segment_arrays(starts, n)
+        with torch.no_grad():
+            return agent_module.segment_member_returns(
+                heads, torch.as_tensor(obs), torch.as_tensor(actions)
+            )
+
+    # Up to the last of PASSES in one call (`_fit_labels` still stops above 97%).
+    agent.config = replace(
+        config, optim=replace(config.optim, reward_epochs=max(PASSES), compile=False)
+    )
+    latent: list[dict] = []
+
+    def measure(epoch: int, accuracy: float) -> None:
+        if epoch in PASSES:
+            latent.append(dict(passes=epoch, heldout=heldout(head_returns), train=accuracy))
+
+    plain = agent_module.bradley_terry_loss
+    if flip_rate > 0:
+        agent_module.bradley_terry_loss = _flip_noise_loss(flip_rate)
+    try:
+        agent._fit_labels(heads, buffer, trains_encoder=False, on_epoch=measure)
+    finally:
+        agent_module.bradley_terry_loss = plain
+
+    b_cfg = config.baseline
+    torch.manual_seed(0)
+    raw = RewardEnsemble(
+        b_cfg.reward_members, spec.obs_dim, spec.action_dim, b_cfg.reward_hidden_dim,
+        b_cfg.reward_layers,
+    )  # fmt: skip
+    optim = torch.optim.Adam(raw.parameters(), lr=b_cfg.reward_lr)
+    rng, done, bpref = np.random.default_rng(0), 0, []
+    for passes in sorted({*PASSES, b_cfg.reward_epochs}):
+        stats = fit_reward_ensemble(
+            raw, optim, labels, buffer, passes - done, b_cfg.reward_batch, rng, stop_accuracy=2.0
+        )
+        done = passes
+        if passes == b_cfg.reward_epochs:
+            teacher = copy.deepcopy(raw)  # at the baselines' bound on passes
+        bpref.append(
+            dict(
+                passes=passes,
+                heldout=heldout(lambda s, n: raw.buffer_segment_returns(buffer, s, n)),
+                train=stats["reward_train_accuracy"],
+            )
+        )
+    return dict(
+        checkpoint=str(checkpoint),
+        labels=len(labels),
+        wrong_labels=int(_wrong(buffer, first, second, targets, length).sum()),
+        flip_rate=flip_rate,
+        latent_heads=latent,
+        bpref_ensemble=bpref,
+        distilled_heads=_distil(agent.model, teacher, buffer, heldout),
+    )
+
+
+def _distil(model, raw: RewardEnsemble, buffer: ReplayBuffer, heldout) -> dict:
+    """Fresh latent reward heads on `model`'s encoder (held fixed) regressed, member by member,
+    on the B-Pref ensemble's mean reward of random buffer steps (as it was after the baselines'
+    `reward_epochs` passes): whether the latent heads can carry what the raw-observation
+    ensemble learned from the labels."""
+    heads = copy.deepcopy(model)
+    heads.reset_reward()
+    optim = torch.optim.Adam(heads._reward.parameters(), lr=3e-4)
+    rng = np.random.default_rng(1)
+    for _ in range(DISTIL_STEPS):
+        idx = rng.integers(0, buffer.size, DISTIL_BATCH)
+        obs, actions = buffer.segment_arrays(idx, 1)
+        obs, actions = torch.as_tensor(obs[:, 0]), torch.as_tensor(actions[:, 0])
+        with torch.no_grad():
+            target = raw(obs, actions).mean(0)
+            z = heads.encode(obs)
+        reward = torch.tanh(heads.reward_logits(z, actions))  # (K_r, B)
+        loss = (reward - target).square().mean(dim=1).sum()
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+
+    def returns_of(starts, n):
+        obs, actions = buffer.segment_arrays(starts, n)
+        with torch.no_grad():
+            return agent_module.segment_member_returns(
+                heads, torch.as_tensor(obs), torch.as_tensor(actions)
+            )
+
+    return dict(steps=DISTIL_STEPS, batch=DISTIL_BATCH, heldout=heldout(returns_of))
+
+
+def screen(run: Path) -> list[dict]:
+    _, spec, agent = _load(run)
+    kept = sorted((run / "checkpoints").glob("env*"))
+    rows = []
+    for earlier, later in itertools.pairwise(kept):
+        agent.load_state_dict(torch.load(earlier / "agent.pt", weights_only=False))
+        agent.frozen_reward = None  # the live heads, which pick the pairs while planning
+        seen = len(agent.labels)
+        new = torch.load(later / "agent.pt", weights_only=False)["labels"]
+        first, second = np.asarray(new["first"][seen:]), np.asarray(new["second"][seen:])
+        targets = np.asarray(new["targets"][seen:], np.float32)
+        if len(first) == 0:
+            continue
+        buffer = _buffer(spec, later)
+        wrong = _wrong(buffer, first, second, targets, new["length"])
+        returns = agent.segment_returns(buffer, np.concatenate([first, second]), new["length"])
+        m = len(first)
+        second_wins = torch.sigmoid(returns[:, m:] - returns[:, :m]).float().mean(0).numpy()
+        given = np.where(targets == 1.0, second_wins, 1.0 - second_wins)
+        row = dict(earlier=earlier.name, later=later.name, new_labels=m, wrong=int(wrong.sum()))
+        for threshold in (0.1, 0.2, 0.3):
+            flagged = given < threshold
+            row[f"below_{threshold}"] = [int(flagged.sum()), int((flagged & wrong).sum())]
+        rows.append(row)
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("checkpoint", type=Path, nargs="?", help="RUN/checkpoints/envNNNNNNN")
+    parser.add_argument("--flip-rate", type=float, default=0.0)
+    parser.add_argument("--screen", type=Path, metavar="RUN", help="a run with kept checkpoints")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    if (args.checkpoint is None) == (args.screen is None):
+        parser.error("give a checkpoint, or --screen RUN")
+    if not 0.0 <= args.flip_rate < 0.5:
+        parser.error("--flip-rate must be in [0, 0.5)")
+    torch.set_num_threads(args.threads)
+    result = screen(args.screen) if args.screen else fit(args.checkpoint, args.flip_rate)
+    json.dump(result, sys.stdout, indent=1)
+    print()
+
+
+if __name__ == "__main__":
+    main()
