@@ -93,9 +93,9 @@ def _reward_on_labels(out: Path) -> tuple[float, float, float]:
     learned = build_agent(spec.obs_dim, spec.action_dim, config)
     untrained = build_agent(spec.obs_dim, spec.action_dim, config)
     learned.load_state_dict(torch.load(out / "checkpoint" / "agent.pt", weights_only=False))
-    buffer = ReplayBuffer(
-        config.run.env_steps + 1, spec.obs_dim, spec.action_dim, spec.snapshot_dim
-    )
+    with np.load(out / "checkpoint" / "buffer.npz") as saved:
+        size = len(saved["episode"])
+    buffer = ReplayBuffer(size, spec.obs_dim, spec.action_dim, spec.snapshot_dim)
     buffer.load(out / "checkpoint" / "buffer.npz")
     first, second, targets, _ = learned.labels.arrays()
     length = learned.labels.length
