@@ -18,6 +18,11 @@ sigmoid(R¹ − R⁰), which bounds what a label the model contradicts can cost.
 fitted: for each pair of consecutive kept checkpoints, the labels the later one added, scored by
 the earlier one's live heads (the ensemble mean's probability of the answer given), and how many
 of those below 0.1, 0.2 and 0.3 contradict the true returns.
+
+`--drift RUN` follows the live heads from kept checkpoint to kept checkpoint on one sample of
+8,000 steps of the last one's buffer: the per-step reward's mean, spread over steps and over
+members, its rank correlation with the true reward, and its correlation with the previous
+checkpoint's reward on the same steps.
 """
 
 from __future__ import annotations
@@ -211,19 +216,56 @@ def screen(run: Path) -> list[dict]:
     return rows
 
 
+def _ranks(x: np.ndarray) -> np.ndarray:
+    return np.argsort(np.argsort(x)).astype(np.float64)
+
+
+def drift(run: Path, steps: int = 8000) -> list[dict]:
+    _, spec, agent = _load(run)
+    kept = sorted((run / "checkpoints").glob("env*"))
+    buffer = _buffer(spec, kept[-1])
+    starts = np.random.default_rng(0).integers(0, buffer.size, steps)
+    true = buffer.oracle_segment_returns(starts, 1)
+    rows, previous = [], None
+    for checkpoint in kept:
+        agent.load_state_dict(torch.load(checkpoint / "agent.pt", weights_only=False))
+        agent.frozen_reward = None  # the live heads
+        members = agent.segment_returns(buffer, starts, 1).float().numpy()  # (K_r, steps)
+        mean = members.mean(0)
+        row = dict(
+            checkpoint=checkpoint.name,
+            labels=len(agent.labels),
+            mean=round(float(mean.mean()), 3),
+            spread=round(float(mean.std()), 3),
+            member_sd=round(float(members.std(0).mean()), 3),
+            spearman_true=round(float(np.corrcoef(_ranks(mean), _ranks(true))[0, 1]), 3),
+        )
+        if previous is not None:
+            row["corr_previous"] = round(float(np.corrcoef(mean, previous)[0, 1]), 3)
+        rows.append(row)
+        previous = mean
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("checkpoint", type=Path, nargs="?", help="RUN/checkpoints/envNNNNNNN")
     parser.add_argument("--flip-rate", type=float, default=0.0)
     parser.add_argument("--screen", type=Path, metavar="RUN", help="a run with kept checkpoints")
+    parser.add_argument("--drift", type=Path, metavar="RUN", help="a run with kept checkpoints")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
-    if (args.checkpoint is None) == (args.screen is None):
-        parser.error("give a checkpoint, or --screen RUN")
+    if sum(x is not None for x in (args.checkpoint, args.screen, args.drift)) != 1:
+        parser.error("give one of a checkpoint, --screen RUN and --drift RUN")
     if not 0.0 <= args.flip_rate < 0.5:
         parser.error("--flip-rate must be in [0, 0.5)")
     torch.set_num_threads(args.threads)
-    result = screen(args.screen) if args.screen else fit(args.checkpoint, args.flip_rate)
+    if args.screen:
+        result = screen(args.screen)
+    elif args.drift:
+        result = drift(args.drift)
+    else:
+        result = fit(args.checkpoint, args.flip_rate)
     json.dump(result, sys.stdout, indent=1)
     print()
 
