@@ -116,6 +116,8 @@ def fit(checkpoint: Path, flip_rate: float) -> dict:
         if epoch in PASSES:
             latent.append(dict(passes=epoch, heldout=heldout(head_returns), train=accuracy))
 
+    # The fit's loss reaches Bradley–Terry through agent.core.agent's module name, so the probe
+    # swaps that name for its own fit and puts it back (the trainer has no such setting).
     plain = agent_module.bradley_terry_loss
     if flip_rate > 0:
         agent_module.bradley_terry_loss = _flip_noise_loss(flip_rate)
