@@ -37,20 +37,10 @@ from benchmarks.branch_compare import band_masks
 BAND_HEADER = "true reward/env step  steps  learned/step  member std  labelled segments reaching it"
 
 
-def load_buffer(folder: Path) -> ReplayBuffer:
-    """The replay buffer of a checkpoint folder."""
-    with np.load(folder / "buffer.npz") as stored:
-        capacity, obs_dim = stored["obs"].shape
-        action_dim, snapshot_dim = stored["actions"].shape[1], stored["snapshots"].shape[1]
-    buffer = ReplayBuffer(capacity, obs_dim, action_dim, snapshot_dim)
-    buffer.load(folder / "buffer.npz")
-    return buffer
-
-
 def load_checkpoint(folder: Path, config: AgentConfig):
     """The agent (built for `config`, with the checkpoint's weights) and replay buffer of a
     checkpoint folder."""
-    buffer = load_buffer(folder)
+    buffer = ReplayBuffer.from_file(folder / "buffer.npz")
     obs_dim, action_dim = buffer.obs.shape[1], buffer.actions.shape[1]
     agent = build_agent(obs_dim, action_dim, config)
     agent.load_state_dict(torch.load(folder / "agent.pt", weights_only=False))

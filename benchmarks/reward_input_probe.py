@@ -43,27 +43,41 @@ from agent.baselines.reward_model import RewardEnsemble, fit_reward_ensemble
 from agent.core import queries
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig
-from agent.envs import make_env
 from agent.train import build_agent
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.reward_by_episode import load_checkpoint
 
 PASSES = (1, 3, 10, 30, 100)
 HELDOUT_PAIRS = 2000
 DISTIL_STEPS, DISTIL_BATCH = 2000, 1024
 
 
-def _load(run: Path):
+def _config(run: Path) -> AgentConfig:
     config = AgentConfig.from_dict(json.loads((run / "config.json").read_text()))
-    config = replace(config, optim=replace(config.optim, compile=False))
-    spec = make_env(config.run.task, 0, config.run.action_repeat).spec
-    return config, spec, build_agent(spec.obs_dim, spec.action_dim, config)
+    return replace(config, optim=replace(config.optim, compile=False))
 
 
-def _buffer(spec, checkpoint: Path) -> ReplayBuffer:
-    with np.load(checkpoint / "buffer.npz") as data:
-        size = len(data["episode"])
-    buffer = ReplayBuffer(size, spec.obs_dim, spec.action_dim, spec.snapshot_dim)
-    buffer.load(checkpoint / "buffer.npz")
-    return buffer
+def _buffer(checkpoint: Path) -> ReplayBuffer:
+    return ReplayBuffer.from_file(checkpoint / "buffer.npz")
+
+
+def _agent_for(config: AgentConfig, buffer: ReplayBuffer):
+    """An agent built for `config` with `buffer`'s shapes, to load checkpoints' weights into."""
+    return build_agent(buffer.obs.shape[1], buffer.actions.shape[1], config)
+
+
+def _latent_returns(model, buffer: ReplayBuffer):
+    """`returns_of(starts, length)` of `model`'s reward heads: every member's segment return."""
+
+    def returns_of(starts, length):
+        obs, actions = buffer.segment_arrays(starts, length)
+        with torch.no_grad():
+            return agent_module.segment_member_returns(
+                model, torch.as_tensor(obs), torch.as_tensor(actions)
+            )
+
+    return returns_of
 
 
 def _wrong(buffer: ReplayBuffer, first, second, targets, length: int) -> np.ndarray:
@@ -86,9 +100,8 @@ def _flip_noise_loss(rate: float):
 
 
 def fit(checkpoint: Path, flip_rate: float) -> dict:
-    config, spec, agent = _load(checkpoint.parent.parent)
-    agent.load_state_dict(torch.load(checkpoint / "agent.pt", weights_only=False))
-    buffer = _buffer(spec, checkpoint)
+    config = _config(checkpoint.parent.parent)
+    agent, buffer = load_checkpoint(checkpoint, config)
     labels, length = agent.labels, agent.labels.length
     first, second, targets, _ = labels.arrays()
     a, b = buffer.sample_pairs(HELDOUT_PAIRS, length, np.random.default_rng(5))
@@ -98,13 +111,7 @@ def fit(checkpoint: Path, flip_rate: float) -> dict:
 
     heads = copy.deepcopy(agent.model)
     heads.reset_reward()
-
-    def head_returns(starts, n):
-        obs, actions = buffer.segment_arrays(starts, n)
-        with torch.no_grad():
-            return agent_module.segment_member_returns(
-                heads, torch.as_tensor(obs), torch.as_tensor(actions)
-            )
+    head_returns = _latent_returns(heads, buffer)
 
     # Up to the last of PASSES in one call (`_fit_labels` still stops above 97%).
     agent.config = replace(
@@ -129,8 +136,8 @@ def fit(checkpoint: Path, flip_rate: float) -> dict:
     b_cfg = config.baseline
     torch.manual_seed(0)
     raw = RewardEnsemble(
-        b_cfg.reward_members, spec.obs_dim, spec.action_dim, b_cfg.reward_hidden_dim,
-        b_cfg.reward_layers,
+        b_cfg.reward_members, buffer.obs.shape[1], buffer.actions.shape[1],
+        b_cfg.reward_hidden_dim, b_cfg.reward_layers,
     )  # fmt: skip
     optim = torch.optim.Adam(raw.parameters(), lr=b_cfg.reward_lr)
     rng, done, bpref = np.random.default_rng(0), 0, []
@@ -180,20 +187,14 @@ def _distil(model, raw: RewardEnsemble, buffer: ReplayBuffer, heldout) -> dict:
         optim.zero_grad(set_to_none=True)
         loss.backward()
         optim.step()
-
-    def returns_of(starts, n):
-        obs, actions = buffer.segment_arrays(starts, n)
-        with torch.no_grad():
-            return agent_module.segment_member_returns(
-                heads, torch.as_tensor(obs), torch.as_tensor(actions)
-            )
-
-    return dict(steps=DISTIL_STEPS, batch=DISTIL_BATCH, heldout=heldout(returns_of))
+    return dict(
+        steps=DISTIL_STEPS, batch=DISTIL_BATCH, heldout=heldout(_latent_returns(heads, buffer))
+    )
 
 
 def screen(run: Path) -> list[dict]:
-    _, spec, agent = _load(run)
     kept = sorted((run / "checkpoints").glob("env*"))
+    agent = _agent_for(_config(run), _buffer(kept[0]))
     rows = []
     for earlier, later in itertools.pairwise(kept):
         agent.load_state_dict(torch.load(earlier / "agent.pt", weights_only=False))
@@ -204,7 +205,7 @@ def screen(run: Path) -> list[dict]:
         targets = np.asarray(new["targets"][seen:], np.float32)
         if len(first) == 0:
             continue
-        buffer = _buffer(spec, later)
+        buffer = _buffer(later)
         wrong = _wrong(buffer, first, second, targets, new["length"])
         returns = agent.segment_returns(buffer, np.concatenate([first, second]), new["length"])
         m = len(first)
@@ -223,9 +224,9 @@ def _ranks(x: np.ndarray) -> np.ndarray:
 
 
 def drift(run: Path, steps: int = 8000) -> list[dict]:
-    _, spec, agent = _load(run)
     kept = sorted((run / "checkpoints").glob("env*"))
-    buffer = _buffer(spec, kept[-1])
+    buffer = _buffer(kept[-1])
+    agent = _agent_for(_config(run), buffer)
     starts = np.random.default_rng(0).integers(0, buffer.size, steps)
     true = buffer.oracle_segment_returns(starts, 1)
     rows, previous = [], None

@@ -53,7 +53,7 @@ from agent.train import build_agent
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.branch_compare import band_masks
-from benchmarks.reward_by_episode import load_buffer, load_checkpoint
+from benchmarks.reward_by_episode import load_checkpoint
 
 
 def oracle_pairs(buffer: ReplayBuffer, length: int, count: int, first_index: int, rng):
@@ -178,7 +178,7 @@ def main() -> None:
     repeat = base.run.action_repeat
     reference, buffer = load_checkpoint(folder, base)
     if args.buffer_from is not None:
-        later, held = load_buffer(args.buffer_from), buffer.size
+        later, held = ReplayBuffer.from_file(args.buffer_from / "buffer.npz"), buffer.size
         if later.size < held or not np.array_equal(later.obs[:held], buffer.obs[:held]):
             sys.exit(f"{args.buffer_from} is not a later checkpoint of the same run")
         buffer = later

@@ -85,18 +85,13 @@ def _reward_on_labels(out: Path) -> tuple[float, float, float]:
     model rank as the labels do (ties in true return left out)."""
     from agent.core.buffer import ReplayBuffer
     from agent.core.config import AgentConfig
-    from agent.envs import make_env
     from agent.train import build_agent
 
     config = AgentConfig.from_dict(json.loads((out / "config.json").read_text()))
-    spec = make_env(config.run.task, 0, config.run.action_repeat).spec
-    learned = build_agent(spec.obs_dim, spec.action_dim, config)
-    untrained = build_agent(spec.obs_dim, spec.action_dim, config)
+    buffer = ReplayBuffer.from_file(out / "checkpoint" / "buffer.npz")
+    dims = buffer.obs.shape[1], buffer.actions.shape[1]
+    learned, untrained = build_agent(*dims, config), build_agent(*dims, config)
     learned.load_state_dict(torch.load(out / "checkpoint" / "agent.pt", weights_only=False))
-    with np.load(out / "checkpoint" / "buffer.npz") as saved:
-        size = len(saved["episode"])
-    buffer = ReplayBuffer(size, spec.obs_dim, spec.action_dim, spec.snapshot_dim)
-    buffer.load(out / "checkpoint" / "buffer.npz")
     first, second, targets, _ = learned.labels.arrays()
     length = learned.labels.length
     true = buffer.oracle_segment_returns(np.concatenate([first, second]), length)

@@ -132,6 +132,17 @@ class ReplayBuffer:
         np.savez(tmp, **arrays)
         tmp.replace(path)
 
+    @classmethod
+    def from_file(cls, path: Path) -> ReplayBuffer:
+        """A buffer holding what `save` wrote to `path`, sized to it (for reading a checkpoint's
+        buffer outside the trainer; it has no room to grow)."""
+        with np.load(path) as data:
+            size, obs_dim = data["obs"].shape
+            action_dim, snapshot_dim = data["actions"].shape[1], data["snapshots"].shape[1]
+        buffer = cls(size, obs_dim, action_dim, snapshot_dim)
+        buffer.load(path)
+        return buffer
+
     def load(self, path: Path) -> None:
         with np.load(path) as data:
             n = len(data["episode"])
