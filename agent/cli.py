@@ -120,6 +120,19 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         "(grown, the default) or freshly initialised heads (fresh); UBP2/MBP only",
     )
     ablations.add_argument(
+        "--reward-learner",
+        choices=["latent", "distilled"],
+        help="what learns the reward from the labels: the latent reward heads by BT (latent, "
+        "the default) or B-Pref's ensemble on raw observations, the latent heads regressed on "
+        "it (distilled); UBP2/MBP only",
+    )
+    ablations.add_argument(
+        "--distil-steps",
+        type=int,
+        help="with --reward-learner distilled: batches of 1,024 buffer steps regressing fresh "
+        "heads on the raw-observation ensemble after each round (default 300)",
+    )
+    ablations.add_argument(
         "--reward-between-rounds",
         choices=["joint", "fixed"],
         help="what moves the reward heads between rounds while planning: the BT term of every "
@@ -312,6 +325,10 @@ def _train_config(args: argparse.Namespace):
         optim = replace(optim, reward_fit_from=args.reward_fit_from)
     if args.reward_between_rounds is not None:
         optim = replace(optim, reward_between_rounds=args.reward_between_rounds)
+    if args.reward_learner is not None:
+        optim = replace(optim, reward_learner=args.reward_learner)
+    if args.distil_steps is not None:
+        optim = replace(optim, distil_steps=args.distil_steps)
     if args.reward_logit_penalty is not None:
         optim = replace(optim, reward_logit_penalty=args.reward_logit_penalty)
     if args.reward_pessimism is not None:

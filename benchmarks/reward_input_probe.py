@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import functools
 import itertools
 import json
 import sys
@@ -39,10 +40,10 @@ import numpy as np
 import torch
 
 import agent.core.agent as agent_module
-from agent.baselines.reward_model import RewardEnsemble, fit_reward_ensemble
 from agent.core import queries
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig
+from agent.core.raw_reward import RewardEnsemble, fit_reward_ensemble
 from agent.train import build_agent
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -167,10 +168,17 @@ def fit(checkpoint: Path, flip_rate: float) -> dict:
 
 
 def _distil(model, raw: RewardEnsemble, buffer: ReplayBuffer, heldout) -> dict:
+    """Whether the latent heads can carry what the raw-observation ensemble (as it was after
+    the baselines' `reward_epochs` passes) learned from the labels."""
+    heads = _distilled_heads(model, raw, buffer)
+    return dict(
+        steps=DISTIL_STEPS, batch=DISTIL_BATCH, heldout=heldout(_latent_returns(heads, buffer))
+    )
+
+
+def _distilled_heads(model, raw: RewardEnsemble, buffer: ReplayBuffer):
     """Fresh latent reward heads on `model`'s encoder (held fixed) regressed, member by member,
-    on the B-Pref ensemble's mean reward of random buffer steps (as it was after the baselines'
-    `reward_epochs` passes): whether the latent heads can carry what the raw-observation
-    ensemble learned from the labels."""
+    on `raw`'s mean reward of random buffer steps."""
     heads = copy.deepcopy(model)
     heads.reset_reward()
     optim = torch.optim.Adam(heads._reward.parameters(), lr=3e-4)
@@ -187,9 +195,7 @@ def _distil(model, raw: RewardEnsemble, buffer: ReplayBuffer, heldout) -> dict:
         optim.zero_grad(set_to_none=True)
         loss.backward()
         optim.step()
-    return dict(
-        steps=DISTIL_STEPS, batch=DISTIL_BATCH, heldout=heldout(_latent_returns(heads, buffer))
-    )
+    return heads
 
 
 def screen(run: Path) -> list[dict]:
@@ -216,6 +222,80 @@ def screen(run: Path) -> list[dict]:
             flagged = given < threshold
             row[f"below_{threshold}"] = [int(flagged.sum()), int((flagged & wrong).sum())]
         rows.append(row)
+    return rows
+
+
+def _answer_scores(returns: torch.Tensor, targets: np.ndarray) -> dict:
+    """How a model's member returns (K, 2M: first segments then second) rank M decided labels:
+    the share it orders as labelled and the mean log-probability of the answers given."""
+    m = len(targets)
+    second_wins = torch.sigmoid(returns[:, m:] - returns[:, :m]).float().mean(0).numpy()
+    given = np.where(targets == 1.0, second_wins, 1.0 - second_wins)
+    return dict(
+        agree=round(float((given > 0.5).mean()), 3),
+        log_lik=round(float(np.log(np.clip(given, 1e-6, 1.0)).mean()), 3),
+    )
+
+
+def select(run: Path) -> list[dict]:
+    """For each pair of consecutive kept checkpoints with new labels: the earlier one's live
+    heads, fresh heads fitted on its labels (heads only), B-Pref's ensemble fitted on them as
+    the baselines fit (at most `reward_epochs` passes, stopping at 97%) and heads distilled from
+    it, scored on the labels the later checkpoint added (which none was fitted on) and on 2,000
+    random pairs of the later buffer against the true reward: whether the new labels tell
+    which model generalises."""
+    config = _config(run)
+    kept = sorted((run / "checkpoints").glob("env*"))
+    rows = []
+    for earlier, later in itertools.pairwise(kept):
+        agent, buffer = load_checkpoint(earlier, config)
+        agent.frozen_reward = None
+        labels, length = agent.labels, agent.labels.length
+        new = torch.load(later / "agent.pt", weights_only=False)["labels"]
+        seen = len(labels)
+        targets = np.asarray(new["targets"][seen:], np.float32)
+        decided = targets != 0.5
+        if not decided.any() or seen == 0:
+            continue
+        first = np.asarray(new["first"][seen:])[decided]
+        second = np.asarray(new["second"][seen:])[decided]
+        targets = targets[decided]
+        later_buffer = _buffer(later)
+        a, b = later_buffer.sample_pairs(HELDOUT_PAIRS, length, np.random.default_rng(5))
+        fresh = copy.deepcopy(agent.model)
+        fresh.reset_reward()
+        agent._fit_labels(fresh, buffer, trains_encoder=False)
+        b_cfg = config.baseline
+        torch.manual_seed(0)
+        raw = RewardEnsemble(
+            b_cfg.reward_members, buffer.obs.shape[1], buffer.actions.shape[1],
+            b_cfg.reward_hidden_dim, b_cfg.reward_layers,
+        )  # fmt: skip
+        optim = torch.optim.Adam(raw.parameters(), lr=b_cfg.reward_lr)
+        fit_reward_ensemble(
+            raw, optim, labels, buffer, b_cfg.reward_epochs, b_cfg.reward_batch,
+            np.random.default_rng(0),
+        )  # fmt: skip
+        distilled = _distilled_heads(agent.model, raw, buffer)
+        row = dict(
+            earlier=earlier.name,
+            labels=seen,
+            new_labels=len(targets),
+            new_wrong=int(_wrong(later_buffer, first, second, targets, length).sum()),
+        )
+        models = dict(
+            live=_latent_returns(agent.model, later_buffer),
+            fresh=_latent_returns(fresh, later_buffer),
+            bpref=functools.partial(raw.buffer_segment_returns, later_buffer),
+            distilled=_latent_returns(distilled, later_buffer),
+        )
+        starts = np.concatenate([first, second])
+        for name, returns_of in models.items():
+            row[name] = _answer_scores(returns_of(starts, length), targets) | dict(
+                heldout=round(queries.reward_accuracy(later_buffer, returns_of, a, b, length), 3)
+            )
+        rows.append(row)
+        print(json.dumps(row), file=sys.stderr, flush=True)
     return rows
 
 
@@ -256,10 +336,11 @@ def main() -> None:
     parser.add_argument("--flip-rate", type=float, default=0.0)
     parser.add_argument("--screen", type=Path, metavar="RUN", help="a run with kept checkpoints")
     parser.add_argument("--drift", type=Path, metavar="RUN", help="a run with kept checkpoints")
+    parser.add_argument("--select", type=Path, metavar="RUN", help="a run with kept checkpoints")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
-    if sum(x is not None for x in (args.checkpoint, args.screen, args.drift)) != 1:
-        parser.error("give one of a checkpoint, --screen RUN and --drift RUN")
+    if sum(x is not None for x in (args.checkpoint, args.screen, args.drift, args.select)) != 1:
+        parser.error("give one of a checkpoint, --screen RUN, --drift RUN and --select RUN")
     if not 0.0 <= args.flip_rate < 0.5:
         parser.error("--flip-rate must be in [0, 0.5)")
     torch.set_num_threads(args.threads)
@@ -267,6 +348,8 @@ def main() -> None:
         result = screen(args.screen)
     elif args.drift:
         result = drift(args.drift)
+    elif args.select:
+        result = select(args.select)
     else:
         result = fit(args.checkpoint, args.flip_rate)
     json.dump(result, sys.stdout, indent=1)

@@ -22,12 +22,12 @@ import numpy as np
 import torch
 
 from agent.baselines.entropy import RunningMeanStd
-from agent.baselines.reward_model import RewardEnsemble, fit_reward_ensemble
 from agent.baselines.sac import SAC
 from agent.core import queries
 from agent.core.bonus import NO_BONUS, Betas
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig
+from agent.core.raw_reward import RewardEnsemble, fit_reward_ensemble
 from agent.core.reward_learning import LabelledPairs
 from agent.core.uncertainty import knn_state_entropy
 from agent.preferences import QueryPair

@@ -21,6 +21,7 @@ from agent.core.bonus import NO_BONUS, Betas, BonusTuner
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig, OptimConfig, native_bf16
 from agent.core.planner import OptimisticMPPI
+from agent.core.raw_reward import RewardEnsemble, fit_reward_ensemble
 from agent.core.reward_learning import LabelledPairs, bradley_terry_loss
 from agent.core.uncertainty import knn_state_entropy, member_std
 from agent.core.world_model import WorldModel
@@ -30,6 +31,8 @@ log = logging.getLogger(__name__)
 
 REWARD_FIT_BATCH = 64
 """Labelled pairs per step of the reward re-fit (`UBP2Agent.train_reward`)."""
+DISTIL_BATCH = 1024
+"""Buffer steps per step of the latent heads' regression on the raw-observation ensemble."""
 
 
 def autocast(enabled: bool):
@@ -127,6 +130,7 @@ def joint_loss(
     novelty_only: bool = False,
     pessimism: torch.Tensor | None = None,
     min_with_live: bool = False,
+    reward_targets: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """The world model's joint loss on sequences obs (H+1, B, D), actions (H, B, A): latent
     consistency of every dynamics member, TD of every Q member on the ensemble-mean predicted
@@ -141,9 +145,11 @@ def joint_loss(
     `pessimism` (a 0-dim tensor), when given, subtracts that times the reward members' std
     from their mean (after the budget switch, `reward_pessimism`).
     `true_reward` (H, B), when given, is the TD target's reward instead of any model's (the
-    oracle-reward diagnostic). Returns the total, its parts (3,), the rolled-out latents
-    (H+1, B, L) and the pairs' member returns, both detached. A pure function of tensors, so
-    it can be compiled."""
+    oracle-reward diagnostic). `reward_targets` (K_r, H * B), when given, is what every reward
+    member is regressed on at the sequences' first H steps (mean square, summed over members;
+    `reward_learner='distilled'`), in place of the BT term. Returns the total, its parts (3,),
+    the rolled-out latents (H+1, B, L) and the pairs' member returns, both detached. A pure
+    function of tensors, so it can be compiled."""
     horizon, batch = actions.shape[0], obs.shape[1]
     with torch.no_grad():
         next_z = model.encode(obs[1:].reshape(-1, obs.shape[-1])).view(horizon, batch, -1)
@@ -190,7 +196,12 @@ def joint_loss(
     value_loss = ((q - td_target).square() * weights).mean()
     total = o.consistency_coef * consistency + o.value_coef * value_loss
     reward_loss, returns = torch.zeros(()), None
-    if pair_obs is not None:
+    if reward_targets is not None:
+        encoded = torch.cat([z0[None], next_z[:-1]]).reshape(-1, z0.shape[-1])  # z0 with grad
+        predicted = model.reward(encoded, flat_a).float()
+        reward_loss = (predicted - reward_targets).square().mean(dim=1).sum()
+        total = total + o.reward_coef * reward_loss
+    elif pair_obs is not None:
         reward_loss, returns = labelled_pair_loss(
             model, pair_obs, pair_actions, target, counts, o.reward_logit_penalty
         )
@@ -267,6 +278,19 @@ class UBP2Agent:
         self.labels = LabelledPairs(config.model.reward_members, seed + 1)
         self.q_scale = RunningScale()
         self.last_betas = self.tuner.betas()
+        self.raw_reward: RewardEnsemble | None = None
+        """With `reward_learner='distilled'`: B-Pref's reward ensemble on (s, a), which learns
+        from the labels; the latent heads are regressed on it."""
+        if config.optim.reward_learner == "distilled":
+            b = config.baseline
+            self.raw_reward = RewardEnsemble(
+                config.model.reward_members,
+                obs_dim,
+                action_dim,
+                b.reward_hidden_dim,
+                b.reward_layers,
+            )
+            self.raw_optim = torch.optim.Adam(self.raw_reward.parameters(), lr=b.reward_lr)
         self.frozen_reward: WorldModel | None = None
         """With `reward_after_switch='frozen'`: the encoder and reward heads as they were at
         the budget switch (`freeze_reward`); with 'refit': the latest `refit_frozen_reward`.
@@ -410,8 +434,16 @@ class UBP2Agent:
             true_reward = torch.as_tensor(true_np * o.oracle_reward_scale)
         else:
             obs_np, act_np = buffer.sample_sequences(o.batch_size, horizon, self.rng)
-        pairs = ()
-        if len(self.labels) and (self.switched or o.reward_between_rounds == "joint"):
+        pairs, reward_targets = (), None
+        if self.raw_reward is not None:
+            if len(self.labels):  # the ensemble has been fitted
+                with torch.no_grad():
+                    d, a = obs_np.shape[-1], act_np.shape[-1]
+                    reward_targets = self.raw_reward(
+                        torch.as_tensor(obs_np[:-1].reshape(-1, d)),
+                        torch.as_tensor(act_np.reshape(-1, a)),
+                    )
+        elif len(self.labels) and (self.switched or o.reward_between_rounds == "joint"):
             idx = self.rng.integers(len(self.labels), size=min(o.pair_batch, len(self.labels)))
             pairs = self._pair_tensors(buffer, idx)
         pick = torch.randperm(c.model.value_members)[:2]  # the two target-Q members of the TD
@@ -430,6 +462,7 @@ class UBP2Agent:
                 novelty_only=self.pretraining,
                 pessimism=self._pessimism(),
                 min_with_live=o.reward_after_switch == "refit_min",
+                reward_targets=reward_targets,
             )
         self.optim.zero_grad(set_to_none=True)
         total.backward()
@@ -486,11 +519,17 @@ class UBP2Agent:
         keeps it consistent with the dynamics afterwards); otherwise only the reward heads move.
         `on_epoch(epoch, training accuracy)` is called after each pass (for measurements).
         With `reward_fit_from='fresh'` the heads start afresh, their Adam state cleared.
+        With `reward_learner='distilled'` the raw-observation ensemble is fitted instead and
+        fresh heads are regressed on it (`_distil`).
         """
+        if self.raw_reward is not None:
+            metrics = self._fit_raw(buffer)
+            self._reset_live_heads()
+            metrics |= self._distil(self.model, buffer)
+            self._plan_model_stale = True
+            return metrics
         if self.config.optim.reward_fit_from == "fresh":
-            self.model.reset_reward()
-            for p in self.model._reward.parameters():
-                self.optim.state.pop(p, None)
+            self._reset_live_heads()
         metrics = self._fit_labels(
             self.model, buffer, self.config.optim.reward_trains_encoder, on_epoch
         )
@@ -504,9 +543,51 @@ class UBP2Agent:
         heads' reward, step by step)."""
         fitted = copy.deepcopy(self.model)
         fitted.reset_reward()
-        metrics = self._fit_labels(fitted, buffer, trains_encoder=False)
+        if self.raw_reward is not None:
+            metrics = self._distil(fitted, buffer)
+        else:
+            metrics = self._fit_labels(fitted, buffer, trains_encoder=False)
         self.frozen_reward = fitted.requires_grad_(False)
         return metrics
+
+    def _reset_live_heads(self) -> None:
+        """Fresh live reward heads, their Adam state cleared."""
+        self.model.reset_reward()
+        for p in self.model._reward.parameters():
+            self.optim.state.pop(p, None)
+
+    def _fit_raw(self, buffer: ReplayBuffer) -> dict[str, float]:
+        """The raw-observation ensemble's passes over all labels, as the baselines fit theirs."""
+        b = self.config.baseline
+        return fit_reward_ensemble(
+            self.raw_reward,
+            self.raw_optim,
+            self.labels,
+            buffer,
+            self.config.optim.reward_epochs,
+            b.reward_batch,
+            self.rng,
+        )
+
+    def _distil(self, model: WorldModel, buffer: ReplayBuffer) -> dict[str, float]:
+        """Regress `model`'s reward heads (encoder fixed), member k on the raw-observation
+        ensemble's member k, over `distil_steps` batches of random buffer steps."""
+        optim = torch.optim.Adam(model._reward.parameters(), lr=self.config.optim.lr)
+        loss = torch.zeros(())
+        for _ in range(self.config.optim.distil_steps):
+            idx = self.rng.integers(0, buffer.size, DISTIL_BATCH)
+            obs, actions = (torch.as_tensor(x[:, 0]) for x in buffer.segment_arrays(idx, 1))
+            with torch.no_grad():
+                target = self.raw_reward(obs, actions)
+            with autocast(self.config.model.bf16):
+                with torch.no_grad():
+                    z = model.encode(obs)
+                predicted = model.reward(z, actions).float()
+            loss = (predicted - target).square().mean(dim=1).sum()
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            optim.step()
+        return {"distil_loss": loss.item()}
 
     def _fit_labels(
         self,
@@ -601,6 +682,9 @@ class UBP2Agent:
             "frozen_reward": None
             if self.frozen_reward is None
             else self.frozen_reward.state_dict(),
+            "raw_reward": None
+            if self.raw_reward is None
+            else (self.raw_reward.state_dict(), self.raw_optim.state_dict()),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -623,6 +707,10 @@ class UBP2Agent:
         if state.get("frozen_reward") is not None:  # checkpoints before it have no such key
             self.frozen_reward = copy.deepcopy(self.model).requires_grad_(False)
             self.frozen_reward.load_state_dict(state["frozen_reward"])
+        if self.raw_reward is not None and state.get("raw_reward") is not None:
+            weights, optim = state["raw_reward"]  # a branch of a run without one starts afresh
+            self.raw_reward.load_state_dict(weights)
+            self.raw_optim.load_state_dict(optim)
 
     @property
     def betas(self) -> Betas:

@@ -31,6 +31,7 @@ QUERY_METHODS: tuple[str, ...] = ("optimistic", "uniform", "disagreement", "entr
 VALUE_TARGETS: tuple[str, ...] = ("shared", "per_member")
 REWARD_AFTER_SWITCH: tuple[str, ...] = ("follow", "frozen", "refit", "refit_min", "oracle")
 REFIT_AFTER_SWITCH: tuple[str, ...] = ("refit", "refit_min")
+REWARD_LEARNERS: tuple[str, ...] = ("latent", "distilled")
 """The `reward_after_switch` settings whose TD reward comes from re-fitted copies."""
 NOVELTY_SCHEDULES: tuple[str, ...] = ("budget", "pretrain")
 
@@ -214,6 +215,25 @@ class OptimConfig:
     Adam state cleared), so no earlier fit's overfitting carries over; the encoder is kept. An
     experiment (docs/benchmarks.md, Session 52): at every door-close checkpoint probed, fresh
     heads fitted on the same labels ranked held-out pairs better than the grown ones."""
+    reward_learner: Literal["latent", "distilled"] = "latent"
+    """What learns the reward from the labels. 'latent': the reward heads on the encoder's
+    latent, by Bradley–Terry on the labelled pairs (each round's fit and the joint updates' BT
+    term). 'distilled': B-Pref's reward ensemble on raw observations and actions
+    (`agent/core/raw_reward.py`; `reward_members` members of the baselines' sizes and learning
+    rate) learns from the labels, grown over the rounds as PEBBLE's, at most `reward_epochs`
+    passes stopping at 97%; after each round's fit fresh latent heads are regressed on it,
+    member k on its member k, over `distil_steps` batches of buffer steps (encoder fixed), and
+    the joint updates' reward term regresses them on it at the batch's steps instead of the BT
+    term, so the planner, the bonuses and the TD target read a reward of the raw-observation
+    ensemble on every state the buffer holds. The re-fits after the switch ('refit',
+    'refit_min') are the same regression onto the copy's heads. An experiment (docs/benchmarks.md,
+    Session 55): offline, on UBP2's own door-close labels, that ensemble ranked held-out pairs
+    better than the latent heads, and heads distilled from it kept its ranking (Session 54)."""
+    distil_steps: int = 300
+    """With `reward_learner='distilled'`: batches of `DISTIL_BATCH` buffer steps regressing
+    fresh latent heads on the raw-observation ensemble after each round's fit (on a door-close
+    checkpoint's 400 labels, the distilled heads ranked held-out pairs as well after 300 as
+    after 1,000, 0.822 against the ensemble's 0.827; 12.5 s on 2 threads)."""
     reward_between_rounds: Literal["joint", "fixed"] = "joint"
     """What moves the reward heads between the rounds' fits while the agent plans. 'joint': the
     BT term of every joint update (`pair_batch` labelled pairs, encoder too), so by the next
@@ -435,6 +455,22 @@ class AgentConfig:
                 f"--reward-after-switch {after} changes UBP2/MBP's value target after the "
                 f"switch; {self.method}'s reward is its own ensemble, trained on its labels"
             )
+        if self.optim.reward_learner not in REWARD_LEARNERS:
+            raise unknown_choice("reward learner", self.optim.reward_learner, REWARD_LEARNERS)
+        if self.optim.reward_learner == "distilled":
+            if self.method in BASELINE_PRESETS:
+                raise ConfigError(
+                    f"--reward-learner distilled sets UBP2/MBP's reward heads; {self.method}'s "
+                    "reward is already B-Pref's ensemble"
+                )
+            if self.optim.reward_fit_from != "grown" or self.optim.reward_between_rounds != "joint":
+                raise ConfigError(
+                    "--reward-learner distilled fits fresh heads to the raw-observation "
+                    "ensemble each round and regresses them on it between rounds: leave "
+                    "--reward-fit-from and --reward-between-rounds at their defaults"
+                )
+            if self.optim.distil_steps < 1:
+                raise ConfigError(f"distil steps must be >= 1, got {self.optim.distil_steps}")
         if self.optim.refit_every_rounds < 1:
             raise ConfigError(
                 "the re-fit cadence is a whole number of rounds >= 1, "

@@ -11,11 +11,11 @@ from agent.baselines import build_baseline
 from agent.baselines.entropy import RunningMeanStd
 from agent.baselines.mrn import MRNAgent, meta_outer_loss
 from agent.baselines.pebble import Batch, PEBBLEAgent
-from agent.baselines.reward_model import RewardEnsemble
 from agent.baselines.rune import RUNEAgent, rune_beta
 from agent.baselines.sac import SAC
 from agent.core.buffer import ReplayBuffer
 from agent.core.config import AgentConfig, BaselineConfig, apply_method, apply_size, task_defaults
+from agent.core.raw_reward import RewardEnsemble
 from agent.core.uncertainty import knn_state_entropy
 from agent.envs.types import EpisodeContext, OracleFeedback, StepResult
 from agent.feedback import TeacherFeedback

@@ -187,6 +187,10 @@ def test_ablation_switches_reach_the_bonus_config():
     args = ["train", "--reward-fit-from", "fresh"]
     assert _train_config(build_parser().parse_args(args)).optim.reward_fit_from == "fresh"
     assert _train_config(build_parser().parse_args(["train"])).optim.reward_fit_from == "grown"
+    args = ["train", "--reward-learner", "distilled", "--distil-steps", "50"]
+    optim = _train_config(build_parser().parse_args(args)).optim
+    assert (optim.reward_learner, optim.distil_steps) == ("distilled", 50)
+    assert _train_config(build_parser().parse_args(["train"])).optim.reward_learner == "latent"
     args = ["train", "--reward-between-rounds", "fixed"]
     assert _train_config(build_parser().parse_args(args)).optim.reward_between_rounds == "fixed"
     assert (

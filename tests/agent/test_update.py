@@ -575,3 +575,68 @@ def test_the_compiled_reward_refit_fits_what_the_eager_one_does(monkeypatch):
         )
         assert not torch.allclose(reference, initial)  # the re-fit moved it...
         assert torch.allclose(fitted, reference, rtol=1e-3, atol=1e-5)  # ...and both alike
+
+
+def _distilled_agent() -> tuple[UBP2Agent, ReplayBuffer]:
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    optim = replace(agent.config.optim, reward_learner="distilled", reward_epochs=200)
+    config = replace(agent.config, optim=replace(optim, distil_steps=1000))
+    fresh = UBP2Agent(OBS, ACT, config)  # with the raw-observation ensemble
+    fresh.labels = agent.labels
+    return fresh, buffer
+
+
+def _step_rewards(agent: UBP2Agent, buffer: ReplayBuffer, model: WorldModel | None = None):
+    """Every latent member's and raw member's reward on 400 buffer steps: (K_r, 400) each."""
+    obs, actions = (torch.as_tensor(x[:, 0]) for x in buffer.segment_arrays(np.arange(400), 1))
+    model = agent.model if model is None else model
+    with torch.no_grad():
+        return model.reward(model.encode(obs), actions), agent.raw_reward(obs, actions)
+
+
+def test_distilled_the_raw_ensemble_learns_the_labels_and_the_latent_heads_follow_it():
+    agent, buffer = _distilled_agent()
+    latent_before, raw_before = _step_rewards(agent, buffer)
+    metrics = agent.train_reward(buffer)
+    latent, raw = _step_rewards(agent, buffer)
+    assert metrics["reward_train_accuracy"] > 0.9  # the raw ensemble fitted the labels
+    assert not torch.allclose(raw, raw_before)
+    for k in range(agent.config.model.reward_members):  # member k follows raw member k
+        assert torch.corrcoef(torch.stack([latent[k], raw[k]]))[0, 1] > 0.9
+        assert torch.corrcoef(torch.stack([latent_before[k], raw[k]]))[0, 1] < 0.5
+    # The joint update regresses the live heads on it instead of the BT term, and moves them.
+    before = copy.deepcopy(agent.model._reward.state_dict())
+    update = agent.update(buffer)
+    assert np.isnan(update["reward_train_accuracy"])  # no labelled pair in the batch
+    assert 0 < update["reward_loss"] < 0.1 * agent.config.model.reward_members
+    assert any(not torch.equal(before[k], v) for k, v in agent.model._reward.state_dict().items())
+    # After the switch the re-fit regresses a copy's fresh heads on it; the live ones stay.
+    live = copy.deepcopy(agent.model.state_dict())
+    agent.refit_frozen_reward(buffer)
+    assert all(torch.equal(live[k], v) for k, v in agent.model.state_dict().items())
+    copied, raw = _step_rewards(agent, buffer, agent.frozen_reward)
+    assert all(
+        torch.corrcoef(torch.stack([copied[k], raw[k]]))[0, 1] > 0.9 for k in range(len(raw))
+    )
+    # A checkpoint carries the raw ensemble and its optimiser.
+    resumed, _ = _distilled_agent()
+    resumed.load_state_dict(agent.state_dict())
+    assert torch.equal(_step_rewards(resumed, buffer)[1], _step_rewards(agent, buffer)[1])
+    assert resumed.raw_optim.state_dict()["state"].keys() == agent.raw_optim.state_dict()[
+        "state"
+    ].keys()
+
+
+@pytest.mark.parametrize(
+    "optim",
+    [
+        {"reward_learner": "distilled", "reward_fit_from": "fresh"},
+        {"reward_learner": "distilled", "reward_between_rounds": "fixed"},
+        {"reward_learner": "distilled", "distil_steps": 0},
+        {"reward_learner": "raw"},
+    ],
+)
+def test_distilled_settings_that_do_not_go_together_are_refused(optim):
+    config = AgentConfig()
+    with pytest.raises(ConfigError):
+        replace(config, optim=replace(config.optim, **optim)).validate()
