@@ -622,9 +622,10 @@ def test_distilled_the_raw_ensemble_learns_the_labels_and_the_latent_heads_follo
     resumed, _ = _distilled_agent()
     resumed.load_state_dict(agent.state_dict())
     assert torch.equal(_step_rewards(resumed, buffer)[1], _step_rewards(agent, buffer)[1])
-    assert resumed.raw_optim.state_dict()["state"].keys() == agent.raw_optim.state_dict()[
-        "state"
-    ].keys()
+    assert (
+        resumed.raw_optim.state_dict()["state"].keys()
+        == agent.raw_optim.state_dict()["state"].keys()
+    )
 
 
 @pytest.mark.parametrize(
