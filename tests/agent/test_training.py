@@ -10,6 +10,7 @@ import threading
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -375,6 +376,31 @@ def test_resume_continues_without_repeating_or_losing_labels(tmp_path):
     Trainer(_short_config(env_steps=200), tmp_path, oracle).run()
     machines = json.loads((tmp_path / "summary.json").read_text())["machines"]
     assert [m["from_env_step"] for m in machines] == [0]
+
+
+def test_a_distilled_reward_run_learns_from_the_labels_and_resumes_its_raw_ensemble(
+    tmp_path, monkeypatch
+):
+    refit_at = _spy_on_refits(monkeypatch)
+    config = _short_config(env_steps=400)
+    config = replace(config, optim=replace(config.optim, reward_learner="distilled"))
+    oracle = TeacherFeedback(make_teacher("oracle", 0))
+    first = Trainer(config, tmp_path, oracle)
+    first.run()
+    raw = {k: v.clone() for k, v in first.agent.raw_reward.state_dict().items()}
+    later = replace(config, run=replace(config.run, env_steps=1000))
+    resumed = Trainer(later, tmp_path, TeacherFeedback(make_teacher("oracle", 0)), resume=True)
+    assert all(torch.equal(raw[k], v) for k, v in resumed.agent.raw_reward.state_dict().items())
+    summary = resumed.run()
+    assert summary["labels_used"] == 30 and refit_at  # the switch's re-fit came from it too
+    agent, buffer = resumed.agent, resumed.buffer
+    first_starts, second_starts, targets, _ = agent.labels.arrays()
+    length = agent.labels.length
+    returns = agent.raw_reward.buffer_segment_returns(
+        buffer, np.concatenate([first_starts, second_starts]), length
+    ).mean(0)
+    ranked = (returns[30:] > returns[:30]).numpy() == (targets == 1.0)
+    assert ranked[targets != 0.5].mean() > 0.75  # 10 passes of one batch each; untrained: ~0.5
 
 
 def test_resume_without_a_checkpoint_says_it_starts_again_from_step_0(tmp_path, caplog):
