@@ -228,7 +228,9 @@ class OptimConfig:
     ensemble on every state the buffer holds. The re-fits after the switch ('refit',
     'refit_min') are the same regression onto the copy's heads. An experiment (docs/benchmarks.md,
     Session 55): offline, on UBP2's own door-close labels, that ensemble ranked held-out pairs
-    better than the latent heads, and heads distilled from it kept its ranking (Session 54)."""
+    better than the latent heads, and heads distilled from it kept its ranking (Session 54); in
+    the agent, on ε-mistake door-close seeds 0 and 2, it ranked held-out pairs as well as fresh
+    fits, but the planner never reached the door (0.00 and 0.67 at 100k)."""
     distil_steps: int = 300
     """With `reward_learner='distilled'`: batches of `DISTIL_BATCH` buffer steps regressing
     fresh latent heads on the raw-observation ensemble after each round's fit (on a door-close
