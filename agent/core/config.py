@@ -31,8 +31,8 @@ QUERY_METHODS: tuple[str, ...] = ("optimistic", "uniform", "disagreement", "entr
 VALUE_TARGETS: tuple[str, ...] = ("shared", "per_member")
 REWARD_AFTER_SWITCH: tuple[str, ...] = ("follow", "frozen", "refit", "refit_min", "oracle")
 REFIT_AFTER_SWITCH: tuple[str, ...] = ("refit", "refit_min")
-REWARD_LEARNERS: tuple[str, ...] = ("latent", "distilled")
 """The `reward_after_switch` settings whose TD reward comes from re-fitted copies."""
+REWARD_LEARNERS: tuple[str, ...] = ("latent", "distilled")
 NOVELTY_SCHEDULES: tuple[str, ...] = ("budget", "pretrain")
 
 

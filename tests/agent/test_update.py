@@ -629,15 +629,18 @@ def test_distilled_the_raw_ensemble_learns_the_labels_and_the_latent_heads_follo
 
 
 @pytest.mark.parametrize(
-    "optim",
+    "method, optim, message",
     [
-        {"reward_learner": "distilled", "reward_fit_from": "fresh"},
-        {"reward_learner": "distilled", "reward_between_rounds": "fixed"},
-        {"reward_learner": "distilled", "distil_steps": 0},
-        {"reward_learner": "raw"},
+        ("ubp2", {"reward_fit_from": "fresh"}, "leave --reward-fit-from"),
+        ("ubp2", {"reward_between_rounds": "fixed"}, "--reward-between-rounds at their"),
+        ("ubp2", {"distil_steps": 0}, "distil steps must be >= 1"),
+        ("pebble", {"reward_after_switch": "follow"}, "already B-Pref's ensemble"),
     ],
 )
-def test_distilled_settings_that_do_not_go_together_are_refused(optim):
+def test_distilled_settings_that_do_not_go_together_are_refused(method, optim, message):
     config = AgentConfig()
-    with pytest.raises(ConfigError):
-        replace(config, optim=replace(config.optim, **optim)).validate()
+    optim = replace(config.optim, reward_learner="distilled", **optim)
+    with pytest.raises(ConfigError, match=message):
+        replace(config, method=method, optim=optim).validate()
+    with pytest.raises(ConfigError, match="reward learner"):
+        replace(config, optim=replace(config.optim, reward_learner="raw")).validate()
