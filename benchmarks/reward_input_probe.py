@@ -68,6 +68,18 @@ def _agent_for(config: AgentConfig, buffer: ReplayBuffer):
     return build_agent(buffer.obs.shape[1], buffer.actions.shape[1], config)
 
 
+def _bpref_ensemble(config: AgentConfig, buffer: ReplayBuffer):
+    """B-Pref's reward ensemble of the baselines' sizes for `buffer`'s shapes (seeded), and its
+    Adam at the baselines' learning rate."""
+    b_cfg = config.baseline
+    torch.manual_seed(0)
+    raw = RewardEnsemble(
+        b_cfg.reward_members, buffer.obs.shape[1], buffer.actions.shape[1],
+        b_cfg.reward_hidden_dim, b_cfg.reward_layers,
+    )  # fmt: skip
+    return raw, torch.optim.Adam(raw.parameters(), lr=b_cfg.reward_lr)
+
+
 def _latent_returns(model, buffer: ReplayBuffer):
     """`returns_of(starts, length)` of `model`'s reward heads: every member's segment return."""
 
@@ -135,12 +147,7 @@ def fit(checkpoint: Path, flip_rate: float) -> dict:
         agent_module.bradley_terry_loss = plain
 
     b_cfg = config.baseline
-    torch.manual_seed(0)
-    raw = RewardEnsemble(
-        b_cfg.reward_members, buffer.obs.shape[1], buffer.actions.shape[1],
-        b_cfg.reward_hidden_dim, b_cfg.reward_layers,
-    )  # fmt: skip
-    optim = torch.optim.Adam(raw.parameters(), lr=b_cfg.reward_lr)
+    raw, optim = _bpref_ensemble(config, buffer)
     rng, done, bpref = np.random.default_rng(0), 0, []
     for passes in sorted({*PASSES, b_cfg.reward_epochs}):
         stats = fit_reward_ensemble(
@@ -266,12 +273,7 @@ def select(run: Path) -> list[dict]:
         fresh.reset_reward()
         agent._fit_labels(fresh, buffer, trains_encoder=False)
         b_cfg = config.baseline
-        torch.manual_seed(0)
-        raw = RewardEnsemble(
-            b_cfg.reward_members, buffer.obs.shape[1], buffer.actions.shape[1],
-            b_cfg.reward_hidden_dim, b_cfg.reward_layers,
-        )  # fmt: skip
-        optim = torch.optim.Adam(raw.parameters(), lr=b_cfg.reward_lr)
+        raw, optim = _bpref_ensemble(config, buffer)
         fit_reward_ensemble(
             raw, optim, labels, buffer, b_cfg.reward_epochs, b_cfg.reward_batch,
             np.random.default_rng(0),
