@@ -121,6 +121,13 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         "of them re-initialised, the next one each round (rolling); UBP2/MBP only",
     )
     ablations.add_argument(
+        "--reward-fit-at-switch",
+        choices=["rounds", "fresh"],
+        help="the live reward heads the policy phase starts from: as the last round's fit left "
+        "them (rounds, the default) or freshly initialised and fitted on every label at the "
+        "budget switch (fresh); UBP2/MBP only",
+    )
+    ablations.add_argument(
         "--reward-learner",
         choices=["latent", "distilled"],
         help="what learns the reward from the labels: the latent reward heads by BT (latent, "
@@ -324,6 +331,8 @@ def _train_config(args: argparse.Namespace):
         optim = replace(optim, refit_every_rounds=args.refit_every_rounds)
     if args.reward_fit_from is not None:
         optim = replace(optim, reward_fit_from=args.reward_fit_from)
+    if args.reward_fit_at_switch is not None:
+        optim = replace(optim, reward_fit_at_switch=args.reward_fit_at_switch)
     if args.reward_between_rounds is not None:
         optim = replace(optim, reward_between_rounds=args.reward_between_rounds)
     if args.reward_learner is not None:

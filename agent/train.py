@@ -427,6 +427,8 @@ class Trainer:
         self._learn_from(self.feedback.poll())
         if s.planning and self.budget.answered_up_to(planning_share):
             self._fit_pending()  # the frozen copy and the policy phase see every label
+            if self.config.optim.reward_fit_at_switch == "fresh":
+                self._refit_live_reward()
             s.planning = False
             s.switch_env_step = s.env_step
             s.switch_buffer_size = self.buffer.size
@@ -444,6 +446,15 @@ class Trainer:
                     "preference budget spent at env step %d: acting with the policy", s.env_step
                 )
         return asked
+
+    def _refit_live_reward(self) -> None:
+        with self._timed("reward_fit"):
+            metrics = self.agent.refit_live_reward(self.buffer)
+        log.info(
+            "live reward heads re-fitted afresh at the switch, env step %d: %s",
+            self.state.env_step,
+            metrics,
+        )
 
     def _freeze_reward(self) -> None:
         if not hasattr(self.agent, "freeze_reward"):  # the baselines' reward is on (s, a)

@@ -543,6 +543,15 @@ class UBP2Agent:
         self._plan_model_stale = True
         return metrics
 
+    def refit_live_reward(self, buffer: ReplayBuffer) -> dict[str, float]:
+        """With `reward_fit_at_switch='fresh'`, at the budget switch: fresh live reward heads
+        (Adam state cleared) fitted on every label as a 'fresh' round's fit is. It is not a
+        round's fit, so a 'rolling' turn stays where it was."""
+        self._reset_live_heads()
+        metrics = self._fit_labels(self.model, buffer, self.config.optim.reward_trains_encoder)
+        self._plan_model_stale = True
+        return metrics
+
     def refit_frozen_reward(self, buffer: ReplayBuffer) -> dict[str, float]:
         """With `reward_after_switch='refit'`: the TD target's reward from now on is a copy of
         the model with fresh reward heads fitted on every label, on the copy's encoder as it is

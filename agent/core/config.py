@@ -34,6 +34,7 @@ REFIT_AFTER_SWITCH: tuple[str, ...] = ("refit", "refit_min")
 """The `reward_after_switch` settings whose TD reward comes from re-fitted copies."""
 REWARD_LEARNERS: tuple[str, ...] = ("latent", "distilled")
 REWARD_FIT_FROM: tuple[str, ...] = ("grown", "fresh", "rolling")
+REWARD_FIT_AT_SWITCH: tuple[str, ...] = ("rounds", "fresh")
 NOVELTY_SCHEDULES: tuple[str, ...] = ("budget", "pretrain")
 
 
@@ -224,6 +225,12 @@ class OptimConfig:
     experiment (Sessions 56–57): it won ε-mistake door-close seed 2 (the default's 0.33) and
     oracle door-close seed 1 (fresh fits' 0.00), but ended ε-mistake seed 0 at 0.67 (fresh
     fits' 1.00)."""
+    reward_fit_at_switch: Literal["rounds", "fresh"] = "rounds"
+    """The live reward heads the policy phase starts from. 'rounds': as the last round's fit
+    (`reward_fit_from`) left them. 'fresh': re-initialised at the budget switch (their Adam
+    state cleared) and fitted on every label, as a 'fresh' round's fit would, so that rolling
+    fits steer the planner while the policy phase starts from heads no earlier fit has
+    shaped. An experiment (docs/benchmarks.md, Session 58)."""
     reward_learner: Literal["latent", "distilled"] = "latent"
     """What learns the reward from the labels. 'latent': the reward heads on the encoder's
     latent, by Bradley–Terry on the labelled pairs (each round's fit and the joint updates' BT
@@ -468,6 +475,15 @@ class AgentConfig:
             )
         if self.optim.reward_fit_from not in REWARD_FIT_FROM:
             raise unknown_choice("reward fit start", self.optim.reward_fit_from, REWARD_FIT_FROM)
+        if self.optim.reward_fit_at_switch not in REWARD_FIT_AT_SWITCH:
+            raise unknown_choice(
+                "reward fit at the switch", self.optim.reward_fit_at_switch, REWARD_FIT_AT_SWITCH
+            )
+        if self.optim.reward_fit_at_switch != "rounds" and self.method in BASELINE_PRESETS:
+            raise ConfigError(
+                "--reward-fit-at-switch sets UBP2/MBP's reward heads at the budget switch; "
+                f"{self.method}'s reward is its own ensemble, trained on its labels"
+            )
         if self.optim.reward_learner not in REWARD_LEARNERS:
             raise unknown_choice("reward learner", self.optim.reward_learner, REWARD_LEARNERS)
         if self.optim.reward_learner == "distilled":
@@ -476,11 +492,16 @@ class AgentConfig:
                     f"--reward-learner distilled sets UBP2/MBP's reward heads; {self.method}'s "
                     "reward is already B-Pref's ensemble"
                 )
-            if self.optim.reward_fit_from != "grown" or self.optim.reward_between_rounds != "joint":
+            if (
+                self.optim.reward_fit_from != "grown"
+                or self.optim.reward_between_rounds != "joint"
+                or self.optim.reward_fit_at_switch != "rounds"
+            ):
                 raise ConfigError(
                     "--reward-learner distilled fits fresh heads to the raw-observation "
                     "ensemble each round and regresses them on it between rounds: leave "
-                    "--reward-fit-from and --reward-between-rounds at their defaults"
+                    "--reward-fit-from, --reward-fit-at-switch and --reward-between-rounds at "
+                    "their defaults"
                 )
             if self.optim.distil_steps < 1:
                 raise ConfigError(f"distil steps must be >= 1, got {self.optim.distil_steps}")

@@ -189,6 +189,10 @@ def test_ablation_switches_reach_the_bonus_config():
     args = ["train", "--reward-fit-from", "rolling"]
     assert _train_config(build_parser().parse_args(args)).optim.reward_fit_from == "rolling"
     assert _train_config(build_parser().parse_args(["train"])).optim.reward_fit_from == "grown"
+    args = ["train", "--reward-fit-at-switch", "fresh"]
+    assert _train_config(build_parser().parse_args(args)).optim.reward_fit_at_switch == "fresh"
+    default = _train_config(build_parser().parse_args(["train"])).optim
+    assert default.reward_fit_at_switch == "rounds"
     args = ["train", "--reward-learner", "distilled", "--distil-steps", "50"]
     optim = _train_config(build_parser().parse_args(args)).optim
     assert (optim.reward_learner, optim.distil_steps) == ("distilled", 50)

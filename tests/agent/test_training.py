@@ -250,6 +250,40 @@ def test_a_refit_reward_is_fitted_at_the_switch_and_every_round_after_and_resume
     follow.close()
 
 
+@pytest.mark.parametrize("at_switch", ["rounds", "fresh"])
+def test_the_live_heads_are_fitted_afresh_once_at_the_switch_only_when_told(
+    tmp_path, monkeypatch, at_switch
+):
+    from agent.core.agent import UBP2Agent
+
+    events = []
+    for name in ("train_reward", "refit_live_reward", "refit_frozen_reward"):
+        original = getattr(UBP2Agent, name)
+
+        def spy(agent, buffer, *args, _name=name, _original=original, **kwargs):
+            events.append((_name, buffer.size))
+            return _original(agent, buffer, *args, **kwargs)
+
+        monkeypatch.setattr(UBP2Agent, name, spy)
+    config = _short_config(env_steps=800)
+    config = replace(
+        config,
+        optim=replace(config.optim, reward_fit_from="rolling", reward_fit_at_switch=at_switch),
+    )
+    trainer = Trainer(config, tmp_path, TeacherFeedback(make_teacher("oracle", 0)))
+    summary = trainer.run()
+    switch = summary["budget_switch_env_step"] // config.run.action_repeat
+    names = [name for name, _ in events]
+    assert names.count("train_reward") == 2 == trainer.agent.reward_fits  # the two rounds
+    if at_switch == "rounds":
+        assert "refit_live_reward" not in names
+    else:  # after the last round's fit, before the TD target's copy is made from the labels
+        at = names.index("refit_live_reward")
+        assert names.count("refit_live_reward") == 1 and events[at][1] == switch
+        order = ["train_reward", "refit_live_reward", "refit_frozen_reward"]
+        assert names[at - 1 : at + 2] == order
+
+
 def test_a_refit_every_n_rounds_refits_on_that_cadence_and_is_refused_without_a_refit(
     tmp_path, monkeypatch
 ):

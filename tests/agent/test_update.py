@@ -279,6 +279,38 @@ def test_a_rounds_fit_starts_from_the_live_heads_or_fresh_ones_as_configured(mon
     assert all(p in agent.optim.state for p in heads)
 
 
+def test_the_switchs_fresh_fit_starts_every_live_head_afresh_and_keeps_the_rolling_turn(
+    monkeypatch,
+):
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    agent.config = replace(
+        agent.config,
+        optim=replace(
+            agent.config.optim,
+            reward_fit_from="rolling",
+            reward_fit_at_switch="fresh",
+            reward_epochs=50,
+        ),
+    )
+    for _ in range(3):  # Adam moments for every head
+        agent.update(buffer)
+    agent.train_reward(buffer)  # a round's rolling fit: head 0 afresh
+    heads = list(agent.model._reward.parameters())
+    grown = copy.deepcopy(agent.model._reward.state_dict())
+    started_from = _spy_fit_starts(agent, monkeypatch)
+    torch.manual_seed(3)
+    fresh = agent.model._reward_heads().state_dict()
+    torch.manual_seed(3)
+    metrics = agent.refit_live_reward(buffer)
+    assert len(started_from) == 1
+    assert all(torch.equal(fresh[k], started_from[0][k]) for k in fresh)  # every head afresh
+    assert all(not torch.equal(fresh[k], grown[k]) for k in fresh)
+    assert metrics["reward_train_accuracy"] > 0.8
+    assert [p for p in agent.model._reward.parameters()] == heads  # the same tensors
+    assert not any(p in agent.optim.state for p in heads)  # no moments of the grown heads
+    assert agent.reward_fits == 1  # not a round's fit: the next round's turn is head 1's
+
+
 def test_rolling_fits_start_one_head_afresh_the_next_each_round_and_resume_the_turn(monkeypatch):
     agent, buffer = _agent_and_buffer(compile_update=False)
     agent.config = replace(
@@ -690,3 +722,13 @@ def test_an_unknown_reward_fit_start_is_refused():
     config = AgentConfig()
     with pytest.raises(ConfigError, match="reward fit start"):
         replace(config, optim=replace(config.optim, reward_fit_from="scratch")).validate()
+    with pytest.raises(ConfigError, match="reward fit at the switch"):
+        replace(config, optim=replace(config.optim, reward_fit_at_switch="new")).validate()
+    fresh_at_switch = replace(config.optim, reward_fit_at_switch="fresh")
+    replace(config, optim=fresh_at_switch).validate()
+    with pytest.raises(ConfigError, match="its own ensemble"):
+        replace(
+            config, method="pebble", optim=replace(fresh_at_switch, reward_after_switch="follow")
+        ).validate()
+    with pytest.raises(ConfigError, match="--reward-fit-at-switch"):
+        replace(config, optim=replace(fresh_at_switch, reward_learner="distilled")).validate()
