@@ -224,13 +224,15 @@ class OptimConfig:
     one head's worth per round (staggered resets as in Kim et al. 2023's reset ensembles). An
     experiment (Sessions 56–57): it won ε-mistake door-close seed 2 (the default's 0.33) and
     oracle door-close seed 1 (fresh fits' 0.00), but ended ε-mistake seed 0 at 0.67 (fresh
-    fits' 1.00)."""
+    fits' 1.00), and over 50k–100k its π is below the default's (Session 58)."""
     reward_fit_at_switch: Literal["rounds", "fresh"] = "rounds"
     """The live reward heads the policy phase starts from. 'rounds': as the last round's fit
     (`reward_fit_from`) left them. 'fresh': re-initialised at the budget switch (their Adam
     state cleared) and fitted on every label, as a 'fresh' round's fit would, so that rolling
     fits steer the planner while the policy phase starts from heads no earlier fit has
-    shaped. An experiment (docs/benchmarks.md, Session 58)."""
+    shaped. An experiment (docs/benchmarks.md, Session 58): after rolling fits on ε-mistake
+    door-close it kept the door less well than without (0.37 on 20 episodes at 100k over three
+    seeds, against 0.70)."""
     reward_learner: Literal["latent", "distilled"] = "latent"
     """What learns the reward from the labels. 'latent': the reward heads on the encoder's
     latent, by Bradley–Terry on the labelled pairs (each round's fit and the joint updates' BT
