@@ -537,18 +537,22 @@ class UBP2Agent:
         elif self.config.optim.reward_fit_from == "rolling":
             self._reset_live_head(self.reward_fits % self.config.model.reward_members)
         self.reward_fits += 1
-        metrics = self._fit_labels(
-            self.model, buffer, self.config.optim.reward_trains_encoder, on_epoch
-        )
-        self._plan_model_stale = True
-        return metrics
+        return self._fit_live(buffer, on_epoch)
 
     def refit_live_reward(self, buffer: ReplayBuffer) -> dict[str, float]:
         """With `reward_fit_at_switch='fresh'`, at the budget switch: fresh live reward heads
         (Adam state cleared) fitted on every label as a 'fresh' round's fit is. It is not a
         round's fit, so a 'rolling' turn stays where it was."""
         self._reset_live_heads()
-        metrics = self._fit_labels(self.model, buffer, self.config.optim.reward_trains_encoder)
+        return self._fit_live(buffer)
+
+    def _fit_live(
+        self, buffer: ReplayBuffer, on_epoch: Callable[[int, float], None] | None = None
+    ) -> dict[str, float]:
+        """The live model's passes over all labels (`_fit_labels`); the planner's copy is stale."""
+        metrics = self._fit_labels(
+            self.model, buffer, self.config.optim.reward_trains_encoder, on_epoch
+        )
         self._plan_model_stale = True
         return metrics
 

@@ -201,6 +201,15 @@ def test_a_reward_frozen_at_the_switch_gives_the_td_reward_and_survives_updates_
     assert torch.equal(resumed.segment_returns(buffer, starts, 10), at_switch)
 
 
+def _heads_the_next_reset_draws(agent: UBP2Agent, seed: int) -> dict:
+    """Fresh reward heads drawn under `seed`, the generator seeded again so that the next
+    reset draws the same ones."""
+    torch.manual_seed(seed)
+    fresh = agent.model._reward_heads().state_dict()
+    torch.manual_seed(seed)
+    return fresh
+
+
 def _spy_fit_starts(agent: UBP2Agent, monkeypatch) -> list[dict]:
     """The reward heads each `_fit_labels` call starts from, appended as the agent fits."""
     started_from = []
@@ -228,9 +237,7 @@ def test_a_refit_reward_is_fresh_heads_fitted_on_the_labels_over_the_live_encode
     agent.labels.load_state_dict(state)
     live = copy.deepcopy(agent.model.state_dict())
     started_from = _spy_fit_starts(agent, monkeypatch)
-    torch.manual_seed(3)
-    fresh = agent.model._reward_heads().state_dict()
-    torch.manual_seed(3)
+    fresh = _heads_the_next_reset_draws(agent, 3)
     metrics = agent.refit_frozen_reward(buffer)
     assert all(torch.equal(fresh[k], started_from[0][k]) for k in fresh)  # fresh heads...
     assert metrics["reward_train_accuracy"] > 0.8  # ...fitted on the labels as given
@@ -264,9 +271,7 @@ def test_a_rounds_fit_starts_from_the_live_heads_or_fresh_ones_as_configured(mon
     assert all(p in agent.optim.state for p in heads)
     grown = copy.deepcopy(agent.model._reward.state_dict())
     started_from = _spy_fit_starts(agent, monkeypatch)
-    torch.manual_seed(5)
-    fresh = agent.model._reward_heads().state_dict()
-    torch.manual_seed(5)
+    fresh = _heads_the_next_reset_draws(agent, 5)
     metrics = agent.train_reward(buffer)
     expected = fresh if fit_from == "fresh" else grown
     assert all(torch.equal(expected[k], started_from[0][k]) for k in expected)
@@ -298,9 +303,7 @@ def test_the_switchs_fresh_fit_starts_every_live_head_afresh_and_keeps_the_rolli
     heads = list(agent.model._reward.parameters())
     grown = copy.deepcopy(agent.model._reward.state_dict())
     started_from = _spy_fit_starts(agent, monkeypatch)
-    torch.manual_seed(3)
-    fresh = agent.model._reward_heads().state_dict()
-    torch.manual_seed(3)
+    fresh = _heads_the_next_reset_draws(agent, 3)
     metrics = agent.refit_live_reward(buffer)
     assert len(started_from) == 1
     assert all(torch.equal(fresh[k], started_from[0][k]) for k in fresh)  # every head afresh
@@ -327,9 +330,7 @@ def test_rolling_fits_start_one_head_afresh_the_next_each_round_and_resume_the_t
             name: agent.optim.state[p]["exp_avg"].clone()
             for name, p in agent.model._reward.named_parameters()
         }
-        torch.manual_seed(11)
-        fresh = agent.model._reward_heads().state_dict()
-        torch.manual_seed(11)
+        fresh = _heads_the_next_reset_draws(agent, 11)
         metrics = agent.train_reward(buffer)
         start = started_from[-1]
         for k in grown:  # head `member` starts afresh, the others where they were
