@@ -108,6 +108,13 @@ def _add_train_options(parser: argparse.ArgumentParser) -> None:
         help="λ on the mean square of the reward members' pre-tanh outputs (default 0.1)",
     )
     ablations.add_argument(
+        "--reward-label-noise",
+        type=float,
+        metavar="EPS",
+        help="share of flipped answers the reward heads' BT likelihood assumes: P(label σ¹) = "
+        "EPS + (1 − 2 EPS) · sigmoid(R¹ − R⁰) (default 0, plain BT); UBP2/MBP only",
+    )
+    ablations.add_argument(
         "--reward-epochs",
         type=int,
         help="most passes over the labels in each round's reward re-fit, which stops early "
@@ -341,6 +348,8 @@ def _train_config(args: argparse.Namespace):
         optim = replace(optim, distil_steps=args.distil_steps)
     if args.reward_logit_penalty is not None:
         optim = replace(optim, reward_logit_penalty=args.reward_logit_penalty)
+    if args.reward_label_noise is not None:
+        optim = replace(optim, reward_label_noise=args.reward_label_noise)
     if args.reward_pessimism is not None:
         optim = replace(optim, reward_pessimism=args.reward_pessimism)
     if args.novelty_coef is not None:

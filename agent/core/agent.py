@@ -84,23 +84,26 @@ def labelled_pair_loss(
     counts: torch.Tensor,
     logit_penalty: float,
     detach_latent: bool = False,
+    label_noise: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The reward members' loss on labelled pairs (obs (2M, T, D): first segments, then
     second): Bradley–Terry plus `logit_penalty` × the mean square of the pre-tanh outputs on
-    the pairs' steps, both summed over members. Returns the loss and the member returns
-    (K_r, 2M)."""
+    the pairs' steps, both summed over members; `label_noise` as in `bradley_terry_loss`.
+    Returns the loss and the member returns (K_r, 2M)."""
     logits = segment_member_logits(model, obs, actions, detach_latent)
     returns = torch.tanh(logits).sum(dim=-1)
-    loss = preference_loss(returns, target, counts)
+    loss = preference_loss(returns, target, counts, label_noise)
     if logit_penalty > 0:
         loss = loss + logit_penalty * logits.square().mean(dim=(1, 2)).sum()
     return loss, returns
 
 
-def preference_loss(returns: torch.Tensor, target: torch.Tensor, counts: torch.Tensor):
+def preference_loss(
+    returns: torch.Tensor, target: torch.Tensor, counts: torch.Tensor, label_noise: float = 0.0
+):
     """BT loss of member returns (K_r, 2M): the first M segments against the last M."""
     m = returns.shape[1] // 2
-    return bradley_terry_loss(returns[:, :m], returns[:, m:], target, counts)
+    return bradley_terry_loss(returns[:, :m], returns[:, m:], target, counts, label_noise)
 
 
 def preference_accuracy(returns: torch.Tensor, target: torch.Tensor) -> float:
@@ -203,7 +206,13 @@ def joint_loss(
         total = total + o.reward_coef * reward_loss
     elif pair_obs is not None:
         reward_loss, returns = labelled_pair_loss(
-            model, pair_obs, pair_actions, target, counts, o.reward_logit_penalty
+            model,
+            pair_obs,
+            pair_actions,
+            target,
+            counts,
+            o.reward_logit_penalty,
+            label_noise=o.reward_label_noise,
         )
         total = total + o.reward_coef * reward_loss
         returns = returns.detach()
@@ -422,6 +431,7 @@ class UBP2Agent:
             counts,
             self.config.optim.reward_logit_penalty,
             detach_latent,
+            self.config.optim.reward_label_noise,
         )
         return loss, preference_accuracy(returns.detach(), target)
 

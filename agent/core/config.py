@@ -203,6 +203,13 @@ class OptimConfig:
     outputs, so without it the members saturate at the tanh ceiling wherever the best labelled
     segments are, can no longer rank those states and agree there (docs/algorithm.md,
     measured in docs/benchmarks.md). 0 turns it off (the default before session 6)."""
+    reward_label_noise: float = 0.0
+    """ε: the share of answers the reward heads' Bradley–Terry likelihood assumes the teacher
+    flipped, P(label σ¹) = ε + (1 − 2ε) · sigmoid(R¹ − R⁰), in each round's fit and in the
+    joint updates' BT term. 0, the default, is plain BT. With ε > 0 a label the heads
+    contradict by a wide margin costs at most −log ε and stops pulling, so a few flipped
+    answers do not reshape the reward around them (`bradley_terry_loss`). An experiment for
+    teachers that err, such as B-Pref's ε-mistake (docs/benchmarks.md, Session 59)."""
     reward_epochs: int = 10
     """Most passes over the labelled pairs after each round of new labels (stops early at 97%).
     10, the baselines' bound (B-Pref's Meta-World scripts), since session 49: a teacher that
@@ -463,6 +470,21 @@ class AgentConfig:
             raise ConfigError(f"the top quantile must be in (0, 1], got {self.query.top_quantile}")
         if self.optim.reward_logit_penalty < 0:
             raise ConfigError("the reward logit penalty must be >= 0")
+        if not 0 <= self.optim.reward_label_noise < 0.5:
+            raise ConfigError(
+                "the reward label noise is the share of flipped answers the BT likelihood "
+                f"assumes and must be in [0, 0.5), got {self.optim.reward_label_noise}"
+            )
+        if self.optim.reward_label_noise and (
+            self.method in BASELINE_PRESETS or self.optim.reward_learner != "latent"
+        ):
+            learner = (
+                self.method if self.method in BASELINE_PRESETS else "--reward-learner distilled"
+            )
+            raise ConfigError(
+                "--reward-label-noise acts on the BT loss of UBP2/MBP's latent reward heads; "
+                f"{learner} fits another reward model"
+            )
         if self.optim.reward_pessimism < 0:
             raise ConfigError("the reward pessimism must be >= 0")
         if self.optim.reward_pessimism and self.method in BASELINE_PRESETS:

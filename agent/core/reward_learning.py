@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -14,14 +16,31 @@ def bradley_terry_loss(
     second_returns: torch.Tensor,
     targets: torch.Tensor,
     weights: torch.Tensor | None = None,
+    label_noise: float = 0.0,
 ) -> torch.Tensor:
     """Cross-entropy of P(σ¹ ≻ σ⁰) = sigmoid(R¹ − R⁰) against targets (1 = σ¹, 0 = σ⁰, ½ tie).
 
     Returns (K, B) per member, targets (B,), weights (K, B) bootstrap counts (None = all 1).
     The loss is the weighted mean over pairs, summed over members (each member its own fit).
+
+    `label_noise` ε > 0 models a teacher that flips each answer with probability ε: the label
+    says σ¹ with probability ε + (1 − 2ε) · sigmoid(R¹ − R⁰). A label the members contradict by
+    a wide margin then costs at most −log ε and its gradient fades, so a few flipped answers
+    no longer pull the returns apart without bound; ε = 0 is plain Bradley–Terry.
     """
     logits = second_returns - first_returns
-    losses = F.binary_cross_entropy_with_logits(logits, targets.expand_as(logits), reduction="none")
+    targets = targets.expand_as(logits)
+    if label_noise > 0:
+        log_eps, log_keep = math.log(label_noise), math.log1p(-2.0 * label_noise)
+        log_second = torch.logaddexp(
+            torch.full_like(logits, log_eps), log_keep + F.logsigmoid(logits)
+        )
+        log_first = torch.logaddexp(
+            torch.full_like(logits, log_eps), log_keep + F.logsigmoid(-logits)
+        )
+        losses = -(targets * log_second + (1.0 - targets) * log_first)
+    else:
+        losses = F.binary_cross_entropy_with_logits(logits, targets, reduction="none")
     if weights is None:
         return losses.mean(dim=1).sum()
     return ((losses * weights).sum(dim=1) / weights.sum(dim=1).clamp_min(1.0)).sum()

@@ -181,6 +181,11 @@ def test_ablation_switches_reach_the_bonus_config():
     assert _train_config(args).optim.reward_logit_penalty == 0.0
     with pytest.raises(ConfigError, match="logit penalty"):
         _train_config(build_parser().parse_args(["train", "--reward-logit-penalty", "-1"]))
+    args = ["train", "--reward-label-noise", "0.1"]
+    assert _train_config(build_parser().parse_args(args)).optim.reward_label_noise == 0.1
+    assert _train_config(build_parser().parse_args(["train"])).optim.reward_label_noise == 0.0
+    with pytest.raises(ConfigError, match="label noise"):
+        _train_config(build_parser().parse_args(["train", "--reward-label-noise", "0.6"]))
     args = ["train", "--refit-every-rounds", "5"]
     assert _train_config(build_parser().parse_args(args)).optim.refit_every_rounds == 5
     assert _train_config(build_parser().parse_args(["train"])).optim.refit_every_rounds == 1

@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -34,6 +36,34 @@ def test_loss_matches_the_bradley_terry_likelihood():
     p = torch.sigmoid(torch.tensor([2.0, 0.0]))
     expected = -(torch.log(p[0]) + torch.log(1 - p[1])) / 2
     assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
+
+
+def test_label_noise_gives_the_flipped_answer_likelihood():
+    r0, r1 = torch.tensor([[1.0, 0.0, 0.5]]), torch.tensor([[3.0, 0.0, -1.0]])
+    targets = torch.tensor([1.0, 0.0, 0.5])
+    p = 0.1 + 0.8 * torch.sigmoid(r1 - r0)[0]  # P(label says σ¹) when 10% of answers flip
+    expected = -(torch.log(p[0]) + torch.log(1 - p[1]) + 0.5 * torch.log(p[2] * (1 - p[2]))) / 3
+    loss = bradley_terry_loss(r0, r1, targets, label_noise=0.1)
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
+    assert bradley_terry_loss(r0, r1, targets, label_noise=0.0) == bradley_terry_loss(
+        r0, r1, targets
+    )
+
+
+def test_label_noise_bounds_what_a_contradicted_answer_costs_and_pulls():
+    def loss_and_pull(margin: float, noise: float) -> tuple[float, float]:
+        r1 = torch.tensor([[-margin]], requires_grad=True)  # the heads rank σ¹ far below σ⁰
+        loss = bradley_terry_loss(torch.zeros(1, 1), r1, torch.tensor([1.0]), label_noise=noise)
+        loss.backward()
+        return loss.item(), -r1.grad.item()
+
+    plain_loss, plain_pull = loss_and_pull(40.0, 0.0)
+    noisy_loss, noisy_pull = loss_and_pull(40.0, 0.1)
+    assert plain_loss == pytest.approx(40.0, rel=1e-3) and plain_pull == pytest.approx(1.0)
+    assert noisy_loss == pytest.approx(-math.log(0.1), rel=1e-3) and 0 < noisy_pull < 1e-12
+    _, near_pull = loss_and_pull(0.0, 0.1)  # undecided heads are still pulled:
+    assert near_pull == pytest.approx(0.8 * 0.25 / 0.5)  # (1 − 2ε) σ(1 − σ) / p at σ = p = ½
+    assert loss_and_pull(0.0, 0.0)[1] == pytest.approx(0.5)  # plain BT: σ(1 − σ) / σ
 
 
 def test_bootstrap_weights_select_what_each_member_fits():

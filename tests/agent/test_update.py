@@ -157,6 +157,39 @@ def test_the_logit_penalty_keeps_the_reward_members_off_the_tanh_ceiling():
     assert free_logit > 3.0 > held_logit  # ...but only the penalised members stay unsaturated
 
 
+def test_the_label_noise_reaches_the_round_fits_and_the_joint_updates_bt_loss():
+    agent, buffer = _agent_and_buffer(compile_update=False)
+    agent.config = replace(agent.config, optim=replace(agent.config.optim, reward_label_noise=0.2))
+    o, idx = agent.config.optim, np.arange(16)
+    pairs = agent._pair_tensors(buffer, idx)
+
+    def bt(noise: float) -> float:
+        args = (agent.model, *pairs, o.reward_logit_penalty)
+        return agent_module.labelled_pair_loss(*args, label_noise=noise)[0].item()
+
+    assert bt(0.2) != pytest.approx(bt(0.0), rel=1e-3)
+    assert agent._pair_loss(buffer, idx, False, agent.model)[0].item() == pytest.approx(bt(0.2))
+    obs, actions = (
+        torch.as_tensor(x) for x in buffer.sample_sequences(16, 3, np.random.default_rng(1))
+    )
+    joint = agent_module.joint_loss(agent.model, obs, actions, torch.tensor([0, 2]), o, 3, *pairs)
+    assert joint[1][2].item() == pytest.approx(bt(0.2), rel=1e-5)
+
+
+def test_a_label_noise_outside_zero_to_a_half_or_for_another_reward_model_is_refused():
+    config = AgentConfig()
+    noisy = replace(config.optim, reward_label_noise=0.1)
+    replace(config, optim=noisy).validate()
+    replace(config, method="mbp", optim=noisy).validate()
+    for bad in (-0.1, 0.5):
+        with pytest.raises(ConfigError, match=r"must be in \[0, 0.5\)"):
+            replace(config, optim=replace(noisy, reward_label_noise=bad)).validate()
+    with pytest.raises(ConfigError, match="pebble fits another reward model"):
+        replace(config, method="pebble", optim=noisy).validate()
+    with pytest.raises(ConfigError, match="distilled fits another reward model"):
+        replace(config, optim=replace(noisy, reward_learner="distilled")).validate()
+
+
 def test_a_reward_frozen_at_the_switch_gives_the_td_reward_and_survives_updates_and_resume():
     agent, buffer = _agent_and_buffer(compile_update=False)
     agent.freeze_reward()
