@@ -10,7 +10,8 @@ random pairs of the checkpoint's buffer (as `reward_accuracy`) and the training 
 each; and fresh latent heads regressed on the reward of buffer steps of the B-Pref ensemble as
 it was after 10 passes, the baselines' bound (distilled), with their agreement on the pairs.
 `--flip-rate E` fits the heads under the flip-noise likelihood P(label) = E + (1 − 2E) ·
-sigmoid(R¹ − R⁰), which bounds what a label the model contradicts can cost.
+sigmoid(R¹ − R⁰), which bounds what a label the model contradicts can cost (the trainer's
+`--reward-label-noise E`).
 
     .venv/bin/python benchmarks/reward_input_probe.py RUN/checkpoints/env0050000 [--flip-rate 0.1]
 
@@ -100,18 +101,6 @@ def _wrong(buffer: ReplayBuffer, first, second, targets, length: int) -> np.ndar
     return (targets != 0.5) & ((true[m:] > true[:m]).astype(np.float32) != targets)
 
 
-def _flip_noise_loss(rate: float):
-    def loss(first_returns, second_returns, targets, weights=None):
-        p = rate + (1 - 2 * rate) * torch.sigmoid(second_returns - first_returns)
-        t = targets.expand_as(p)
-        losses = -(t * torch.log(p) + (1 - t) * torch.log1p(-p))
-        if weights is None:
-            return losses.mean(dim=1).sum()
-        return ((losses * weights).sum(dim=1) / weights.sum(dim=1).clamp_min(1.0)).sum()
-
-    return loss
-
-
 def fit(checkpoint: Path, flip_rate: float) -> dict:
     config = _config(checkpoint.parent.parent)
     agent, buffer = load_checkpoint(checkpoint, config)
@@ -127,24 +116,17 @@ def fit(checkpoint: Path, flip_rate: float) -> dict:
     head_returns = _latent_returns(heads, buffer)
 
     # Up to the last of PASSES in one call (`_fit_labels` still stops above 97%).
-    agent.config = replace(
-        config, optim=replace(config.optim, reward_epochs=max(PASSES), compile=False)
+    fit_settings = replace(
+        config.optim, reward_epochs=max(PASSES), compile=False, reward_label_noise=flip_rate
     )
+    agent.config = replace(config, optim=fit_settings)
     latent: list[dict] = []
 
     def measure(epoch: int, accuracy: float) -> None:
         if epoch in PASSES:
             latent.append(dict(passes=epoch, heldout=heldout(head_returns), train=accuracy))
 
-    # The fit's loss reaches Bradley–Terry through agent.core.agent's module name, so the probe
-    # swaps that name for its own fit and puts it back (the trainer has no such setting).
-    plain = agent_module.bradley_terry_loss
-    if flip_rate > 0:
-        agent_module.bradley_terry_loss = _flip_noise_loss(flip_rate)
-    try:
-        agent._fit_labels(heads, buffer, trains_encoder=False, on_epoch=measure)
-    finally:
-        agent_module.bradley_terry_loss = plain
+    agent._fit_labels(heads, buffer, trains_encoder=False, on_epoch=measure)
 
     b_cfg = config.baseline
     raw, optim = _bpref_ensemble(config, buffer)
