@@ -205,11 +205,12 @@ class OptimConfig:
     measured in docs/benchmarks.md). 0 turns it off (the default before session 6)."""
     reward_label_noise: float = 0.0
     """ε: the share of answers the reward heads' Bradley–Terry likelihood assumes the teacher
-    flipped, P(label σ¹) = ε + (1 − 2ε) · sigmoid(R¹ − R⁰), in each round's fit and in the
-    joint updates' BT term. 0, the default, is plain BT. With ε > 0 a label the heads
-    contradict by a wide margin costs at most −log ε and stops pulling, so a few flipped
-    answers do not reshape the reward around them (`bradley_terry_loss`). An experiment for
-    teachers that err, such as B-Pref's ε-mistake (docs/benchmarks.md, Session 59)."""
+    flipped, P(label σ¹) = ε + (1 − 2ε) · sigmoid(R¹ − R⁰), in each round's fit, the joint
+    updates' BT term and the re-fits after the switch. 0, the default, is plain BT. With
+    ε > 0 a label the heads contradict by a wide margin costs at most −log ε and stops
+    pulling, so a few flipped answers do not reshape the reward around them
+    (`bradley_terry_loss`). An experiment for teachers that err, such as B-Pref's ε-mistake
+    (docs/benchmarks.md, Session 59)."""
     reward_epochs: int = 10
     """Most passes over the labelled pairs after each round of new labels (stops early at 97%).
     10, the baselines' bound (B-Pref's Meta-World scripts), since session 49: a teacher that

@@ -25,8 +25,8 @@ def bradley_terry_loss(
 
     `label_noise` ε > 0 models a teacher that flips each answer with probability ε: the label
     says σ¹ with probability ε + (1 − 2ε) · sigmoid(R¹ − R⁰). A label the members contradict by
-    a wide margin then costs at most −log ε and its gradient fades, so a few flipped answers
-    no longer pull the returns apart without bound; ε = 0 is plain Bradley–Terry.
+    a wide margin then costs at most −log ε and its gradient fades to 0, where plain BT's keeps
+    pulling however wide the margin; ε = 0 is plain Bradley–Terry.
     """
     logits = second_returns - first_returns
     targets = targets.expand_as(logits)
