@@ -31,13 +31,10 @@ def bradley_terry_loss(
     logits = second_returns - first_returns
     targets = targets.expand_as(logits)
     if label_noise > 0:
-        log_eps, log_keep = math.log(label_noise), math.log1p(-2.0 * label_noise)
-        log_second = torch.logaddexp(
-            torch.full_like(logits, log_eps), log_keep + F.logsigmoid(logits)
-        )
-        log_first = torch.logaddexp(
-            torch.full_like(logits, log_eps), log_keep + F.logsigmoid(-logits)
-        )
+        log_eps = torch.full_like(logits, math.log(label_noise))
+        log_keep = math.log1p(-2.0 * label_noise)
+        log_second = torch.logaddexp(log_eps, log_keep + F.logsigmoid(logits))
+        log_first = torch.logaddexp(log_eps, log_keep + F.logsigmoid(-logits))
         losses = -(targets * log_second + (1.0 - targets) * log_first)
     else:
         losses = F.binary_cross_entropy_with_logits(logits, targets, reduction="none")
