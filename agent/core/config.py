@@ -623,6 +623,10 @@ TOP_PRESETS: dict[str, dict[str, Any]] = {
 """The `ubp2-top` experiments of Sessions 36–45 that led to UBP2's defaults, and what each
 keeps of `PLAIN` or sets (the candidate pairs from the top are UBP2's default)."""
 
+FLIP_RATE = 0.1
+"""ε of the `ubp2-flip` preset: the share of answers the reward loss expects flipped, the
+ε-mistake teacher's own rate (docs/benchmarks.md, Session 59)."""
+
 PRETRAIN_NOVELTY_COEF = 1.0
 """β_n of the `ubp2-pretrain` preset: the novelty is the TD target's only reward until the first
 labels, so its weight sets only the value's scale; 1 puts a step's novelty (about 1 on average)
@@ -662,6 +666,9 @@ METHOD_PRESETS: dict[str, str] = {
     "ubp2-top-refit": "ubp2-top-fit10 with the TD reward after the switch from fresh reward heads "
     "fitted on the labels, at the switch and every round's env steps after "
     "(--reward-after-switch refit; an experiment, docs/benchmarks.md Session 45)",
+    "ubp2-flip": "UBP2 whose Bradley–Terry loss expects one answer in ten to be flipped "
+    "(--reward-label-noise 0.1), so an answer the reward contradicts costs at most -log 0.1 "
+    "(an experiment, docs/benchmarks.md Session 59)",
     **BASELINE_PRESETS,
 }
 
@@ -707,6 +714,8 @@ def apply_method(
         query = config.query
     elif method in TOP_PRESETS:
         optim = replace(optim, **TOP_PRESETS[method])
+    elif method == "ubp2-flip":
+        optim = replace(optim, reward_label_noise=FLIP_RATE)
     elif method in BASELINE_PRESETS:
         config = _baseline_schedule(config, given)
         query = replace(config.query, method="disagreement", top_pairs=0.0)  # B-Pref's pairs

@@ -50,6 +50,7 @@ def _diff(a: AgentConfig, b: AgentConfig) -> dict:
         ("ubp2-top", {"optim.reward_epochs": 100, "optim.reward_after_switch": "follow"}),
         ("ubp2-top-fit10", {"optim.reward_after_switch": "follow"}),
         ("ubp2-top-refit", {"optim.reward_after_switch": "refit"}),
+        ("ubp2-flip", {"optim.reward_label_noise": 0.1}),
         (
             "ubp2-pretrain",
             {
